@@ -38,7 +38,7 @@ class MissionError(UserError):
 
 
 class LinkError(SwarmctlError):
-    """A MAVLink link could not be opened or failed; ``system_id`` is set when one vehicle is concerned."""
+    """A MAVLink link could not be opened or failed; ``system_id`` set when one vehicle is concerned."""
 
     def __init__(self, message: str, system_id: int | None = None) -> None:
         self.system_id = system_id
