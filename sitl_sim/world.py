@@ -1,0 +1,346 @@
+"""The simulated world: obstacle fields, seeded layouts, collisions, arrival, world edges.
+
+This module owns what the world contains and what counts as hitting it, shared by
+the fast-time experiments and the MAVLink SITL. Everything is 2-D on the horizontal
+plane (x/y = north/east metres in the SITL, paper units in the experiments);
+positions may carry a third axis, which is ignored for horizontal tests.
+
+An :class:`ObstacleField` keeps two views of its shapes: sampled ``points`` (K, 2),
+which is what the flocking law's avoidance rule sees, and the exact geometry
+(polygon edges, circles, point obstacles) for collision tests. Fields may carry a
+leading batch axis (one field per episode, padded with far-away points and
+degenerate edges) so that many episodes are tested in one call.
+``collide_with="points"`` makes collisions use the sampled points only, as the
+paper's program did.
+
+The paper's generator (``paper_layout``) follows ../shared/docs/reproduction.md:
+8 diamonds of 36 points each with the left vertex at integer (w, h), w in
+[200, 950], h in [200, 450], plus two point walls by the target corner, 383 points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from swarmctl.obstacles import Circle, Diamond, PointSet, Shape
+
+__all__ = [
+    "PAPER_ARRIVAL_RADIUS",
+    "PAPER_COLLISION_DISTANCE",
+    "PAPER_START_REGION",
+    "PAPER_TARGET",
+    "PAPER_WORLD_SIZE",
+    "CollideWith",
+    "EdgeMode",
+    "ObstacleField",
+    "WorldEdges",
+    "arrivals",
+    "drone_collisions",
+    "paper_layout",
+    "paper_walls",
+    "random_starts",
+]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+EdgeMode = Literal["wrap", "walls", "open"]
+CollideWith = Literal["shapes", "points"]
+
+PAPER_WORLD_SIZE: tuple[float, float] = (1200.0, 700.0)
+PAPER_TARGET: tuple[float, float] = (1150.0, 650.0)
+PAPER_START_REGION: tuple[float, float, float, float] = (30.0, 30.0, 200.0, 116.7)
+PAPER_ARRIVAL_RADIUS = 50.0
+#: The authors' code crashed drones closer than 9 units; the paper says 8.
+PAPER_COLLISION_DISTANCE = 9.0
+
+# Padding for batched fields: far enough that no rule or collision test reaches it,
+# small enough that squared distances stay finite.
+_FAR = 1.0e9
+
+
+def _xy(positions: ArrayLike) -> FloatArray:
+    arr = np.asarray(positions, dtype=np.float64)
+    return arr[..., :2]
+
+
+@dataclass(frozen=True, eq=False)
+class ObstacleField:
+    """Obstacles as avoidance points plus exact collision geometry, optionally batched.
+
+    Arrays (leading batch axes ``...`` shared by all, possibly none):
+    ``points`` (..., K, 2) sampled for avoidance; ``solid_points`` (..., Q, 2) point
+    obstacles (PointSet shapes); ``segments`` (..., S, 2, 2) polygon edges with
+    ``segment_polygon`` (..., S) the polygon index of each edge; ``circles`` (..., C, 3)
+    rows (x, y, radius); ``polygon_count`` polygons per field (padded).
+    """
+
+    points: FloatArray
+    solid_points: FloatArray
+    segments: FloatArray
+    segment_polygon: NDArray[np.int64]
+    polygon_count: int
+    circles: FloatArray
+    collide_with: CollideWith = "shapes"
+    shapes: tuple[Shape, ...] = ()
+
+    # ------------------------------------------------------------ building
+    @classmethod
+    def empty(cls) -> ObstacleField:
+        return cls.from_shapes([])
+
+    @classmethod
+    def from_shapes(
+        cls,
+        shapes: Sequence[Shape],
+        spacing: float = 5.0,
+        collide_with: CollideWith = "shapes",
+        points: ArrayLike | None = None,
+    ) -> ObstacleField:
+        """Sample every shape's outline every ``spacing``; ``points`` overrides the sampling."""
+        sampled: list[FloatArray] = []
+        solid: list[FloatArray] = []
+        segs: list[FloatArray] = []
+        seg_poly: list[NDArray[np.int64]] = []
+        circles: list[list[float]] = []
+        n_poly = 0
+        for shape in shapes:
+            if points is None:
+                sampled.append(np.asarray(shape.boundary_points(spacing), dtype=np.float64))
+            if isinstance(shape, PointSet):
+                solid.append(shape.points)
+            elif isinstance(shape, Circle):
+                circles.append([float(shape.center[0]), float(shape.center[1]), shape.radius])
+            else:
+                verts = shape.polygon_vertices()
+                if verts is None:
+                    raise TypeError(f"unsupported shape for collisions: {shape!r}")
+                segs.append(np.stack([verts, np.roll(verts, -1, axis=0)], axis=1))
+                seg_poly.append(np.full(len(verts), n_poly, dtype=np.int64))
+                n_poly += 1
+        pts = (
+            np.asarray(points, dtype=np.float64).reshape(-1, 2)
+            if points is not None
+            else (np.concatenate(sampled) if sampled else np.zeros((0, 2)))
+        )
+        return cls(
+            points=pts,
+            solid_points=np.concatenate(solid) if solid else np.zeros((0, 2)),
+            segments=np.concatenate(segs) if segs else np.zeros((0, 2, 2)),
+            segment_polygon=np.concatenate(seg_poly) if seg_poly else np.zeros(0, np.int64),
+            polygon_count=n_poly,
+            circles=np.array(circles, dtype=np.float64).reshape(-1, 3),
+            collide_with=collide_with,
+            shapes=tuple(shapes),
+        )
+
+    @classmethod
+    def stack(cls, fields: Sequence[ObstacleField]) -> ObstacleField:
+        """One batched field (E, ...) from E unbatched fields, padding with inert entries."""
+        if not fields:
+            raise ValueError("stack needs at least one field")
+        modes = {f.collide_with for f in fields}
+        if len(modes) != 1:
+            raise ValueError("cannot stack fields with different collide_with")
+
+        def pad(arrays: list[FloatArray], tail: tuple[int, ...], fill: float) -> FloatArray:
+            k = max(a.shape[0] for a in arrays)
+            out = np.full((len(arrays), k, *tail), fill, dtype=np.float64)
+            for i, a in enumerate(arrays):
+                out[i, : a.shape[0]] = a
+            return out
+
+        circles = pad([f.circles for f in fields], (3,), _FAR)
+        circles[..., 2] = np.where(circles[..., 2] == _FAR, 0.0, circles[..., 2])
+        seg_count = max(f.segments.shape[0] for f in fields)
+        seg_poly = np.zeros((len(fields), seg_count), dtype=np.int64)
+        for i, f in enumerate(fields):
+            seg_poly[i, : f.segment_polygon.shape[0]] = f.segment_polygon
+        return cls(
+            points=pad([f.points for f in fields], (2,), _FAR),
+            solid_points=pad([f.solid_points for f in fields], (2,), _FAR),
+            # Padded edges are single far points: horizontal, so they never cross a ray.
+            segments=pad([f.segments for f in fields], (2, 2), _FAR),
+            segment_polygon=seg_poly,
+            polygon_count=max(f.polygon_count for f in fields),
+            circles=circles,
+            collide_with=fields[0].collide_with,
+        )
+
+    # ------------------------------------------------------------ queries
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self.points.shape[:-2]
+
+    def distance(self, positions: ArrayLike) -> FloatArray:
+        """Distance from each position (..., N, D) to the nearest obstacle; (..., N).
+
+        Batch axes of the field align with the leading axes of ``positions``. With
+        ``collide_with="points"`` only the sampled points count; otherwise the exact
+        shapes (0 inside a polygon or circle). inf when the field is empty.
+        """
+        xy = _xy(positions)
+        if self.collide_with == "points":
+            return _min_point_distance(xy, self.points)
+        best = _min_point_distance(xy, self.solid_points)
+        if self.circles.shape[-2] > 0:
+            c = self.circles[..., None, :, :]  # (..., 1, C, 3)
+            d = np.linalg.norm(xy[..., :, None, :] - c[..., :2], axis=-1) - c[..., 2]
+            best = np.minimum(best, np.maximum(d, 0.0).min(axis=-1))
+        if self.segments.shape[-3] > 0:
+            best = np.minimum(best, self._polygon_distance(xy))
+        return best
+
+    def collides(self, positions: ArrayLike, collision_distance: float) -> BoolArray:
+        """True where a position is closer than ``collision_distance`` to an obstacle."""
+        hit: BoolArray = self.distance(positions) < collision_distance
+        return hit
+
+    def _polygon_distance(self, xy: FloatArray) -> FloatArray:
+        seg = self.segments[..., None, :, :, :]  # (..., 1, S, 2, 2)
+        a = seg[..., 0, :]
+        b = seg[..., 1, :]
+        p = xy[..., :, None, :]  # (..., N, 1, 2)
+        ab = b - a
+        denom = np.sum(ab * ab, axis=-1)
+        t = np.sum((p - a) * ab, axis=-1) / np.where(denom > 0.0, denom, 1.0)
+        t = np.clip(t, 0.0, 1.0)
+        d = np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)  # (..., N, S)
+        # Even-odd rule per polygon with a +x ray.
+        y = p[..., 1]
+        x = p[..., 0]
+        y0, y1 = a[..., 1], b[..., 1]
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = a[..., 0] + (y - y0) * (b[..., 0] - a[..., 0]) / (y1 - y0)
+        hits = (crosses & (x < x_at)).astype(np.int64)  # (..., N, S)
+        onehot = (
+            self.segment_polygon[..., :, None] == np.arange(self.polygon_count)
+        ).astype(np.int64)  # (..., S, P)
+        counts = hits @ onehot  # (..., N, P) crossings per polygon
+        inside = np.any(counts % 2 == 1, axis=-1)
+        out: FloatArray = np.where(inside, 0.0, d.min(axis=-1))
+        return out
+
+
+def _min_point_distance(xy: FloatArray, points: FloatArray) -> FloatArray:
+    if points.shape[-2] == 0:
+        return np.full(xy.shape[:-1], np.inf)
+    diff = xy[..., :, None, :] - points[..., None, :, :]
+    d2 = np.einsum("...nkd,...nkd->...nk", diff, diff)
+    out: FloatArray = np.sqrt(d2.min(axis=-1))
+    return out
+
+
+def drone_collisions(
+    positions: ArrayLike, active: ArrayLike | None, collision_distance: float
+) -> BoolArray:
+    """(..., N) True for every active vehicle closer than the distance to another active one.
+
+    Both vehicles of a colliding pair are flagged (the paper counts such a crash as 2).
+    """
+    xy = _xy(positions)
+    n = xy.shape[-2]
+    act = np.ones(xy.shape[:-1], dtype=bool) if active is None else np.asarray(active, bool)
+    diff = xy[..., :, None, :] - xy[..., None, :, :]
+    d2 = np.einsum("...ijd,...ijd->...ij", diff, diff)
+    close = d2 < collision_distance**2
+    close &= act[..., :, None] & act[..., None, :]
+    close &= ~np.eye(n, dtype=bool)
+    hit: BoolArray = close.any(axis=-1)
+    return hit
+
+
+def arrivals(
+    positions: ArrayLike, active: ArrayLike | None, target: ArrayLike, radius: float
+) -> BoolArray:
+    """(..., N) True for active vehicles within ``radius`` of the target (..., 2 or D)."""
+    xy = _xy(positions)
+    tgt = np.asarray(target, dtype=np.float64)[..., :2]
+    d = np.linalg.norm(xy - tgt[..., None, :], axis=-1)
+    hit: BoolArray = d < radius
+    if active is not None:
+        hit &= np.asarray(active, dtype=bool)
+    return hit
+
+
+@dataclass(frozen=True)
+class WorldEdges:
+    """What happens at the world's border ``[0, width] x [0, height]``.
+
+    ``wrap``: positions wrap around (as in the paper: distances ignore the wrap);
+    ``walls``: positions are clamped and the outward velocity component removed;
+    ``open``: nothing happens.
+    """
+
+    mode: EdgeMode = "open"
+    size: tuple[float, float] = PAPER_WORLD_SIZE
+
+    def apply(
+        self, position: FloatArray, velocity: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        if self.mode == "open":
+            return position, velocity
+        size = np.asarray(self.size, dtype=np.float64)
+        pos = position.copy()
+        vel = velocity.copy()
+        xy = pos[..., :2]
+        if self.mode == "wrap":
+            pos[..., :2] = np.mod(xy, size)
+            return pos, vel
+        low = xy < 0.0
+        high = xy > size
+        pos[..., :2] = np.clip(xy, 0.0, size)
+        vxy = vel[..., :2]
+        vel[..., :2] = np.where((low & (vxy < 0.0)) | (high & (vxy > 0.0)), 0.0, vxy)
+        return pos, vel
+
+
+def paper_walls(step: float = 5.0) -> PointSet:
+    """The two point walls by the target corner: x = 1200, y in [525, 700); y = 700, x in [900, 1200)."""
+    ys = np.arange(525.0, 700.0, step)
+    xs = np.arange(900.0, 1200.0, step)
+    wall_x = np.stack([np.full_like(ys, 1200.0), ys], axis=-1)
+    wall_y = np.stack([xs, np.full_like(xs, 700.0)], axis=-1)
+    return PointSet(np.concatenate([wall_x, wall_y]))
+
+
+def paper_layout(
+    rng: np.random.Generator,
+    count: int = 8,
+    left_x: tuple[int, int] = (200, 950),
+    left_y: tuple[int, int] = (200, 450),
+    walls: bool = True,
+) -> ObstacleField:
+    """The paper's random layout: ``count`` diamonds with integer left vertex, plus walls.
+
+    Collisions use the sampled points only (36 per diamond, 95 wall points), as the
+    authors' program did; with the defaults the field has 383 points.
+    """
+    w = rng.integers(left_x[0], left_x[1] + 1, size=count)
+    h = rng.integers(left_y[0], left_y[1] + 1, size=count)
+    diamonds = [Diamond((float(a), float(b)), 25.0) for a, b in zip(w, h, strict=True)]
+    shapes: list[Shape] = list(diamonds)
+    pts = [d.paper_points() for d in diamonds]
+    if walls:
+        wall = paper_walls()
+        shapes.append(wall)
+        pts.append(wall.points)
+    points = np.concatenate(pts) if pts else np.zeros((0, 2))
+    return ObstacleField.from_shapes(shapes, collide_with="points", points=points)
+
+
+def random_starts(
+    rng: np.random.Generator,
+    count: int,
+    region: tuple[float, float, float, float] = PAPER_START_REGION,
+) -> FloatArray:
+    """``count`` positions uniform in the box (min_x, min_y, max_x, max_y); (count, 2)."""
+    x0, y0, x1, y1 = region
+    xs = rng.uniform(x0, x1, size=count)
+    ys = rng.uniform(y0, y1, size=count)
+    return np.stack([xs, ys], axis=-1)
