@@ -1,0 +1,27 @@
+"""MAVLink for the controller: URLs, transports, the network object, vehicle state, profiles.
+
+pymavlink is only the codec (``codec.py``); transports move bytes; ``Network``
+owns the links and routes traffic by system id into ``VehicleState``; autopilot
+differences live in ``autopilots.py``.
+"""
+
+from swarmctl.link.clock import Clock, ScaledClock, WallClock
+from swarmctl.link.network import VELOCITY_TYPE_MASK, CommandResult, Network
+from swarmctl.link.url import Endpoint, UrlError, parse_url
+from swarmctl.link.vehicle import GlobalPosition, LinkStats, SensedRanges, VehicleState
+
+__all__ = [
+    "VELOCITY_TYPE_MASK",
+    "Clock",
+    "CommandResult",
+    "Endpoint",
+    "GlobalPosition",
+    "LinkStats",
+    "Network",
+    "ScaledClock",
+    "SensedRanges",
+    "UrlError",
+    "VehicleState",
+    "WallClock",
+    "parse_url",
+]

@@ -1,0 +1,187 @@
+"""Byte transports for MAVLink links: UDP (listen or send-to), TCP, serial. They only move bytes.
+
+A transport delivers ``(data, peer)`` to one callback, ``peer`` being the remote
+address for UDP (so replies can go back to whoever spoke) or ``None`` for streams.
+``send(data, peer)`` writes; for ``udpout``/streams ``peer`` is ignored.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+from collections.abc import Callable
+from typing import Any
+
+from swarmctl.errors import LinkError
+from swarmctl.link.url import Endpoint
+
+__all__ = ["Peer", "Receiver", "Transport", "open_transport"]
+
+log = logging.getLogger(__name__)
+
+Peer = tuple[str, int] | None
+Receiver = Callable[[bytes, Peer, "Transport"], None]
+
+
+class Transport:
+    """Common base: ``endpoint``, ``is_datagram``, ``send``, ``close``; bytes counters."""
+
+    is_datagram = True
+
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+        self.bytes_in = 0
+        self.bytes_out = 0
+        self.send_errors = 0
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+    def send(self, data: bytes, peer: Peer = None) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.owner.bytes_in += len(data)
+        self.owner.receiver(data, (addr[0], addr[1]), self.owner)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port-unreachable from a peer that went away: not fatal, count it.
+        self.owner.send_errors += 1
+        log.debug("udp error on %s: %s", self.owner.endpoint.key, exc)
+
+
+class UdpTransport(Transport):
+    def __init__(self, endpoint: Endpoint, receiver: Receiver) -> None:
+        super().__init__(endpoint)
+        self.receiver = receiver
+        self._transport: asyncio.DatagramTransport | None = None
+        self._default_peer: tuple[str, int] | None = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        try:
+            if ep.scheme == "udpin":
+                t, _ = await loop.create_datagram_endpoint(
+                    lambda: _DatagramProtocol(self), local_addr=(ep.host, ep.port)
+                )
+            else:
+                self._default_peer = (ep.host, ep.port)
+                t, _ = await loop.create_datagram_endpoint(
+                    lambda: _DatagramProtocol(self), local_addr=("0.0.0.0", 0)
+                )
+        except OSError as err:
+            raise LinkError(f"cannot open {ep.key}: {err.strerror or err}") from None
+        self._transport = t
+        sock = t.get_extra_info("socket")
+        if sock is not None:
+            # Many vehicles at 20+ Hz burst into one socket: give the kernel room.
+            for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, opt, 4 * 1024 * 1024)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._transport is None:
+            return None
+        addr: Any = self._transport.get_extra_info("sockname")
+        return (str(addr[0]), int(addr[1]))
+
+    def send(self, data: bytes, peer: Peer = None) -> None:
+        target = peer if self.endpoint.scheme == "udpin" else self._default_peer
+        if self._transport is None or target is None:
+            return
+        try:
+            self._transport.sendto(data, target)
+            self.bytes_out += len(data)
+        except OSError:
+            self.send_errors += 1
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+class _StreamProtocol(asyncio.Protocol):
+    def __init__(self, owner: StreamTransport) -> None:
+        self.owner = owner
+
+    def data_received(self, data: bytes) -> None:
+        self.owner.bytes_in += len(data)
+        self.owner.receiver(data, None, self.owner)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        log.warning("link %s closed%s", self.owner.endpoint.key, f": {exc}" if exc else "")
+        self.owner._transport = None
+
+
+class StreamTransport(Transport):
+    is_datagram = False
+
+    def __init__(self, endpoint: Endpoint, receiver: Receiver) -> None:
+        super().__init__(endpoint)
+        self.receiver = receiver
+        self._transport: asyncio.BaseTransport | None = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        if ep.scheme == "tcp":
+            try:
+                t, _ = await loop.create_connection(
+                    lambda: _StreamProtocol(self), host=ep.host, port=ep.port
+                )
+            except OSError as err:
+                raise LinkError(f"cannot connect to {ep.key}: {err.strerror or err}") from None
+            self._transport = t
+            return
+        try:
+            import serial_asyncio  # type: ignore[import-not-found]
+        except ImportError:
+            raise LinkError(
+                f"{ep.key}: serial links need the pyserial-asyncio package, which is not installed"
+            ) from None
+        try:  # pragma: no cover - needs hardware
+            t, _ = await serial_asyncio.create_serial_connection(
+                loop, lambda: _StreamProtocol(self), ep.host, baudrate=ep.port
+            )
+        except Exception as err:  # pragma: no cover
+            raise LinkError(f"cannot open {ep.key}: {err}") from None
+        self._transport = t  # pragma: no cover
+
+    def send(self, data: bytes, peer: Peer = None) -> None:
+        t = self._transport
+        if t is None or t.is_closing():
+            self.send_errors += 1
+            return
+        assert isinstance(t, asyncio.WriteTransport)
+        t.write(data)
+        self.bytes_out += len(data)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+async def open_transport(endpoint: Endpoint, receiver: Receiver) -> Transport:
+    """Open the transport an endpoint names; ``LinkError`` with the reason if it cannot."""
+    t: UdpTransport | StreamTransport
+    if endpoint.scheme in ("udpin", "udpout"):
+        t = UdpTransport(endpoint, receiver)
+    else:
+        t = StreamTransport(endpoint, receiver)
+    await t.start()
+    return t

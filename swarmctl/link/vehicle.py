@@ -1,0 +1,118 @@
+"""Per-vehicle state as the network last heard it, plus link statistics.
+
+Raw telemetry only, in each message's own units converted to SI: positions in
+the vehicle's own frames (GLOBAL_POSITION_INT geodetic, LOCAL_POSITION_NED about
+its EKF origin). Conversion into the swarm's shared frame belongs to the
+controller, which does it for all vehicles at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from swarmctl.link.transport import Peer, Transport
+
+__all__ = ["GlobalPosition", "LinkStats", "SensedRanges", "VehicleState"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class LinkStats:
+    """Packets heard from one vehicle, packets missed (sequence gaps), and a smoothed rate."""
+
+    received: int = 0
+    lost: int = 0
+    rate_hz: float = 0.0
+    _last_seq: dict[int, int] = field(default_factory=dict)  # component id -> seq
+    _window_start: float = 0.0
+    _window_count: int = 0
+
+    def on_packet(self, component_id: int, seq: int, now: float) -> None:
+        self.received += 1
+        last = self._last_seq.get(component_id)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            # A huge "gap" is almost always a reboot or a duplicate sender, not 200 losses.
+            if gap < 128:
+                self.lost += gap
+        self._last_seq[component_id] = seq
+        self._window_count += 1
+        if now - self._window_start >= 1.0:
+            elapsed = now - self._window_start
+            inst = self._window_count / elapsed if self._window_start > 0.0 else 0.0
+            self.rate_hz = inst if self.rate_hz == 0.0 else 0.5 * self.rate_hz + 0.5 * inst
+            self._window_start = now
+            self._window_count = 0
+
+    @property
+    def quality(self) -> float:
+        """Fraction of packets received out of those sent (1.0 before anything is heard)."""
+        total = self.received + self.lost
+        return 1.0 if total == 0 else self.received / total
+
+
+@dataclass
+class GlobalPosition:
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    relative_alt_m: float
+    velocity_ned_m_s: tuple[float, float, float]
+    heading_deg: float | None  # None when the vehicle does not know it
+    time: float  # controller clock when received
+
+
+@dataclass
+class SensedRanges:
+    """One OBSTACLE_DISTANCE scan: bearings in NED (rad, from north toward east) and ranges (m)."""
+
+    bearing_ned_rad: FloatArray
+    distance_m: FloatArray
+    time: float
+
+
+@dataclass
+class VehicleState:
+    system_id: int
+    component_id: int = 1
+    autopilot: int | None = None  # MAV_AUTOPILOT of the heartbeat
+    vehicle_type: int | None = None
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0  # MAV_LANDED_STATE; 0 = undefined
+    last_heartbeat: float | None = None
+    first_heartbeat: float | None = None
+    global_position: GlobalPosition | None = None
+    local_position_ned_m: tuple[float, float, float] | None = None
+    local_velocity_ned_m_s: tuple[float, float, float] | None = None
+    local_time: float | None = None
+    home: tuple[float, float, float] | None = None  # lat_deg, lon_deg, alt_amsl_m
+    ekf_origin: tuple[float, float, float] | None = None  # from GPS_GLOBAL_ORIGIN
+    yaw_rad: float | None = None
+    sensors_health: int = 0
+    sensors_present: int = 0
+    sensed: SensedRanges | None = None
+    status_texts: list[str] = field(default_factory=list)
+    stats: LinkStats = field(default_factory=LinkStats)
+    # Where the vehicle was heard, so replies reach it on shared or per-vehicle links.
+    transport: Transport | None = None
+    peer: Peer = None
+    duplicate_sources: set[tuple[str, Peer]] = field(default_factory=set)
+    autopilot_mismatch: bool = False
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+
+    def heartbeat_age_s(self, now: float) -> float:
+        return math.inf if self.last_heartbeat is None else now - self.last_heartbeat
+
+    def position_age_s(self, now: float) -> float:
+        gp = self.global_position
+        return math.inf if gp is None else now - gp.time

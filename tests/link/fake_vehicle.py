@@ -1,0 +1,127 @@
+"""A scriptable pymavlink peer on loopback UDP that plays one vehicle for component tests.
+
+It sends what a test tells it to (heartbeats, positions, garbage), records what
+it receives, and answers COMMAND_LONG through a policy function so tests can
+deny, drop or delay acknowledgements.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+AckPolicy = Callable[[Any], int | None]  # COMMAND_LONG -> MAV_RESULT, or None = stay silent
+
+
+def accept_all(_: Any) -> int | None:
+    return mavlink.MAV_RESULT_ACCEPTED
+
+
+class _Proto(asyncio.DatagramProtocol):
+    def __init__(self, owner: FakeVehicle) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.owner._on_datagram(data)
+
+
+class FakeVehicle:
+    def __init__(
+        self,
+        system_id: int,
+        gcs_address: tuple[str, int],
+        *,
+        autopilot: int = mavlink.MAV_AUTOPILOT_PX4,
+        signing_key: bytes | None = None,
+        ack_policy: AckPolicy = accept_all,
+    ) -> None:
+        self.system_id = system_id
+        self.gcs_address = gcs_address
+        self.autopilot = autopilot
+        self.ack_policy = ack_policy
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=1)
+        self.rx = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=1)
+        self.rx.robust_parsing = True
+        if signing_key is not None:
+            for m in (self.mav, self.rx):
+                m.signing.secret_key = signing_key
+                m.signing.link_id = 1
+                m.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+                m.signing.sign_outgoing = True
+        self.received: list[Any] = []
+        self.commands: list[Any] = []
+        self.custom_mode = 0
+        self.base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        self._transport: asyncio.DatagramTransport | None = None
+
+    async def start(self) -> FakeVehicle:
+        loop = asyncio.get_running_loop()
+        t, _ = await loop.create_datagram_endpoint(
+            lambda: _Proto(self), local_addr=("127.0.0.1", 0)
+        )
+        self._transport = t
+        return self
+
+    @property
+    def port(self) -> int:
+        assert self._transport is not None
+        return int(self._transport.get_extra_info("sockname")[1])
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    def send_raw(self, data: bytes) -> None:
+        assert self._transport is not None
+        self._transport.sendto(data, self.gcs_address)
+
+    def send(self, msg: Any) -> None:
+        self.send_raw(msg.pack(self.mav))
+
+    def heartbeat(self) -> None:
+        self.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, self.autopilot, self.base_mode, self.custom_mode,
+                mavlink.MAV_STATE_STANDBY, 3,
+            )
+        )  # fmt: skip
+
+    def global_position(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        self.send(
+            mavlink.MAVLink_global_position_int_message(
+                0, int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000), 0, 100, -200, 0, 9000
+            )
+        )
+
+    def _on_datagram(self, data: bytes) -> None:
+        for msg in self.rx.parse_buffer(data) or []:
+            if msg.get_type() == "BAD_DATA":
+                continue
+            self.received.append(msg)
+            if msg.get_type() == "COMMAND_LONG" and msg.target_system == self.system_id:
+                self.commands.append(msg)
+                result = self.ack_policy(msg)
+                if result is not None:
+                    self.send(
+                        mavlink.MAVLink_command_ack_message(
+                            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                        )
+                    )
+
+    def of_type(self, name: str) -> list[Any]:
+        return [m for m in self.received if m.get_type() == name]
+
+
+async def until(predicate: Callable[[], bool], timeout_s: float = 3.0) -> bool:
+    """Wait (real time) for a condition; the tests assert the result."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while not predicate():
+        if loop.time() > end:
+            return False
+        await asyncio.sleep(0.01)
+    return True
