@@ -1,0 +1,77 @@
+"""``swarmctl check mission.yaml``: validate a mission file without flying.
+
+Prints a short summary and returns 0, or raises the MissionError that the CLI
+turns into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections import Counter
+
+from swarmctl.mission import Mission, load_mission
+
+__all__ = ["add_arguments", "run", "summarise"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission file (YAML)")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="print nothing when the mission is valid")
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    if not args.quiet:
+        print(summarise(mission))
+    return 0
+
+
+def summarise(m: Mission) -> str:
+    """A few lines a pilot can read before flying."""
+    autopilots = Counter(v.autopilot for v in m.vehicles)
+    links = m.links()
+    shared = sum(1 for vs in links.values() if len(vs) > 1)
+    altitudes = sorted({v.altitude_m for v in m.vehicles})
+    alt_text = (f"{altitudes[0]:g} m" if len(altitudes) == 1
+                else f"{len(altitudes)} layers {altitudes[0]:g}-{altitudes[-1]:g} m")
+    legs = [math.hypot(b.north_m - a.north_m, b.east_m - a.east_m)
+            for a, b in zip(m.waypoints, m.waypoints[1:], strict=False)]
+    route_m = math.hypot(m.waypoints[0].north_m, m.waypoints[0].east_m) + sum(legs)
+    p = m.flocking.params
+    o = m.origin
+    lines = [
+        f"mission {m.name!r} is valid ({m.source})",
+        f"  origin      {o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_m:g} m AMSL",
+        "  vehicles    " + f"{len(m.vehicles)} ("
+        + ", ".join(f"{n} {a}" for a, n in sorted(autopilots.items()))
+        + f") on {len(links)} link(s)" + (f", {shared} shared" if shared else "")
+        + (", signed" if any(v.signing_key for v in m.vehicles) else ""),
+        f"  altitude    {alt_text} above origin",
+        f"  waypoints   {len(m.waypoints)}, route {route_m:.0f} m from origin",
+        f"  obstacles   {len(m.obstacles)}",
+        f"  flocking    {m.flocking.scheme}: perception {p.perception_radius:g} m, "
+        f"separation {p.separation_range:g} m, avoidance {p.avoidance_range:g} m, "
+        f"d_min {p.d_min:g} m, max speed {p.max_speed:g} m/s",
+        f"  control     {m.control_rate_hz:g} Hz; end: {m.end}",
+        f"  failsafe    stale {m.failsafe.stale_after_s:g} s -> {m.failsafe.stale_action}, "
+        f"lost {m.failsafe.lost_after_s:g} s",
+    ]
+    if m.geofence is not None:
+        g = m.geofence
+        parts = []
+        if g.polygon_ne_m is not None:
+            parts.append(f"polygon of {len(g.polygon_ne_m)} vertices")
+        if g.ceiling_m is not None:
+            parts.append(f"ceiling {g.ceiling_m:g} m")
+        if g.floor_m is not None:
+            parts.append(f"floor {g.floor_m:g} m")
+        lines.append(f"  geofence    {', '.join(parts)} -> {g.action}")
+    if m.mqtt is not None:
+        lines.append(f"  mqtt        {m.mqtt.host}:{m.mqtt.port} '{m.mqtt.topic_prefix}' "
+                     f"at {m.mqtt.rate_hz:g} Hz")
+    if m.sitl is not None:
+        lines.append(f"  sitl        speed-up {m.sitl.speedup:g}, {m.sitl.dynamics}, "
+                     f"{len(m.sitl.faults)} fault(s)")
+    return "\n".join(lines)

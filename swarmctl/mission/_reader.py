@@ -1,0 +1,226 @@
+"""Typed, path-tracking access to one mapping of a parsed YAML document.
+
+This module owns the small vocabulary every mission section is read with: fetch
+a key as a number / integer / string / bool / choice / list with range checks,
+and, once a section is read, reject any key nobody asked for (suggesting the
+closest known one). Every failure is a :class:`MissionError` naming the full
+field path (``vehicles[2].system_id``) and the file.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, NoReturn, TypeVar
+
+from swarmctl.errors import MissionError
+
+__all__ = ["MISSING", "Section", "describe", "fail"]
+
+T = TypeVar("T")
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "MISSING"
+
+
+MISSING: Any = _Missing()
+
+
+def describe(value: Any) -> str:
+    """A short name for a value's YAML type, for 'expected X, got Y' messages."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return f"a boolean ({str(value).lower()})"
+    if isinstance(value, int | float):
+        return f"a number ({value!r})"
+    if isinstance(value, str):
+        return f"a string ({value!r})"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    if isinstance(value, Sequence):
+        return "a list"
+    return type(value).__name__
+
+
+def fail(field: str, reason: str, source: str | None) -> NoReturn:
+    raise MissionError(field, reason, source)
+
+
+class Section:
+    """One mapping of the document, read key by key; ``finish()`` rejects leftovers."""
+
+    def __init__(self, data: Any, path: str, source: str | None) -> None:
+        if not isinstance(data, Mapping):
+            fail(path or "mission", f"expected a mapping, got {describe(data)}", source)
+        for key in data:
+            if not isinstance(key, str):
+                fail(_join(path, str(key)), "keys must be strings", source)
+        self.data: Mapping[str, Any] = data
+        self.path = path
+        self.source = source
+        self._seen: set[str] = set()
+
+    # --- plumbing -------------------------------------------------------------
+    def field(self, key: str) -> str:
+        return _join(self.path, key)
+
+    def fail(self, key: str, reason: str) -> NoReturn:
+        fail(self.field(key), reason, self.source)
+
+    def has(self, key: str) -> bool:
+        self._seen.add(key)
+        return key in self.data and self.data[key] is not None
+
+    def raw(self, key: str, default: Any = MISSING) -> Any:
+        """The value as parsed; a missing key (or null) gives ``default`` or an error."""
+        self._seen.add(key)
+        value = self.data.get(key)
+        if value is None:
+            if default is MISSING:
+                self.fail(key, "required")
+            return default
+        return value
+
+    def section(self, key: str, *, required: bool = False) -> Section | None:
+        value = self.raw(key, MISSING if required else None)
+        if value is None:
+            return None
+        return Section(value, self.field(key), self.source)
+
+    def finish(self, known_extra: Sequence[str] = ()) -> None:
+        """Reject keys that were never read, suggesting the closest known key."""
+        known = self._seen | set(known_extra)
+        for key in self.data:
+            if key in known:
+                continue
+            close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.6)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            self.fail(key, f"unknown key{hint}")
+
+    # --- typed getters ------------------------------------------------------------
+    def number(
+        self,
+        key: str,
+        default: Any = MISSING,
+        *,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        exclusive_minimum: bool = False,
+    ) -> float:
+        value = self.raw(key, default)
+        return check_number(
+            value,
+            self.field(key),
+            self.source,
+            minimum=minimum,
+            maximum=maximum,
+            exclusive_minimum=exclusive_minimum,
+        )
+
+    def optional_number(
+        self,
+        key: str,
+        *,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        exclusive_minimum: bool = False,
+    ) -> float | None:
+        if not self.has(key):
+            return None
+        return self.number(
+            key, minimum=minimum, maximum=maximum, exclusive_minimum=exclusive_minimum
+        )
+
+    def integer(
+        self,
+        key: str,
+        default: Any = MISSING,
+        *,
+        minimum: int | None = None,
+        maximum: int | None = None,
+    ) -> int:
+        value = self.raw(key, default)
+        return check_integer(value, self.field(key), self.source, minimum=minimum, maximum=maximum)
+
+    def string(self, key: str, default: Any = MISSING, *, non_empty: bool = True) -> str:
+        value = self.raw(key, default)
+        if not isinstance(value, str):
+            self.fail(key, f"expected a string, got {describe(value)}")
+        if non_empty and not value.strip():
+            self.fail(key, "must not be empty")
+        return value
+
+    def boolean(self, key: str, default: Any = MISSING) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            self.fail(key, f"expected true or false, got {describe(value)}")
+        return value
+
+    def choice(self, key: str, choices: Sequence[str], default: Any = MISSING) -> str:
+        value = self.raw(key, default)
+        if not isinstance(value, str) or value not in choices:
+            options = ", ".join(repr(c) for c in choices)
+            self.fail(key, f"expected one of {options}, got {describe(value)}")
+        return value
+
+    def sequence(self, key: str, default: Any = MISSING) -> Sequence[Any]:
+        value = self.raw(key, default)
+        if not isinstance(value, Sequence) or isinstance(value, str | bytes):
+            self.fail(key, f"expected a list, got {describe(value)}")
+        return value
+
+
+def check_number(
+    value: Any,
+    field: str,
+    source: str | None,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    exclusive_minimum: bool = False,
+) -> float:
+    # bool is an int in Python; `true` where a number belongs is a mistake.
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        fail(field, f"expected a number, got {describe(value)}", source)
+    number = float(value)
+    if not math.isfinite(number):
+        fail(field, f"must be finite, got {value!r}", source)
+    if minimum is not None:
+        if exclusive_minimum and number <= minimum:
+            fail(field, f"must be greater than {minimum:g}, got {number:g}", source)
+        if not exclusive_minimum and number < minimum:
+            fail(field, f"must be at least {minimum:g}, got {number:g}", source)
+    if maximum is not None and number > maximum:
+        fail(field, f"must be at most {maximum:g}, got {number:g}", source)
+    return number
+
+
+def check_integer(
+    value: Any,
+    field: str,
+    source: str | None,
+    *,
+    minimum: int | None = None,
+    maximum: int | None = None,
+) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        fail(field, f"expected an integer, got {describe(value)}", source)
+    if minimum is not None and value < minimum:
+        fail(field, f"must be at least {minimum}, got {value}", source)
+    if maximum is not None and value > maximum:
+        fail(field, f"must be at most {maximum}, got {value}", source)
+    return int(value)
+
+
+def check_sequence(value: Any, field: str, source: str | None) -> Sequence[Any]:
+    if not isinstance(value, Sequence) or isinstance(value, str | bytes):
+        fail(field, f"expected a list, got {describe(value)}", source)
+    return value
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key

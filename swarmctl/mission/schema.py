@@ -1,0 +1,251 @@
+"""The validated mission: frozen dataclasses, SI units, local NED metres about the origin.
+
+This module owns the *shape* of a mission once it has been validated; parsing and
+checking live in :mod:`swarmctl.mission.parse`. Every length is metres, every
+time seconds, every speed m/s. Horizontal positions are (north_m, east_m) in the
+shared swarm frame, a local tangent plane at ``Mission.origin``. Altitudes are
+metres above the origin, positive up (so NED down = -altitude_m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from swarmctl.flocking import FlockParams
+    from swarmctl.frames import GeoPoint
+    from swarmctl.obstacles import Shape
+
+__all__ = [
+    "AUTOPILOTS",
+    "END_ACTIONS",
+    "FENCE_ACTIONS",
+    "LINK_SCHEMES",
+    "PHASES",
+    "SCHEMES",
+    "Autopilot",
+    "EndAction",
+    "FailsafeSpec",
+    "FlockingSpec",
+    "GeofenceSpec",
+    "GroundStationSpec",
+    "LinkUrl",
+    "LogSpec",
+    "Mission",
+    "MqttSpec",
+    "PhaseLimit",
+    "PhasesSpec",
+    "SitlFault",
+    "SitlSpec",
+    "SitlVehicle",
+    "VehicleSpec",
+    "Waypoint",
+]
+
+Autopilot = Literal["px4", "ardupilot"]
+EndAction = Literal["land", "hold", "rtl"]
+FenceAction = Literal["hold", "land", "rtl"]
+Scheme = Literal["adaptive", "conventional"]
+LinkScheme = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
+
+AUTOPILOTS: tuple[str, ...] = ("px4", "ardupilot")
+END_ACTIONS: tuple[str, ...] = ("land", "hold", "rtl")
+FENCE_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
+SCHEMES: tuple[str, ...] = ("adaptive", "conventional")
+LINK_SCHEMES: tuple[str, ...] = ("udpin", "udpout", "tcp", "tcpin", "serial")
+PHASES: tuple[str, ...] = ("connect", "preflight", "arm", "takeoff", "mode", "flock", "land")
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed connection URL. ``udpin``/``tcpin`` listen locally; ``udpout``/``tcp`` dial out.
+
+    ``host``/``port`` are set for network schemes, ``device``/``baud`` for serial.
+    ``url`` is the normalised text; vehicles whose ``url`` is equal share one link.
+    """
+
+    scheme: LinkScheme
+    url: str
+    host: str | None = None
+    port: int | None = None
+    device: str | None = None
+    baud: int | None = None
+
+    @property
+    def pymavlink_device(self) -> str:
+        """The same endpoint in pymavlink's ``mavlink_connection`` spelling."""
+        if self.scheme == "serial":
+            return str(self.device)
+        return f"{self.scheme}:{self.host}:{self.port}"
+
+    @property
+    def listens(self) -> bool:
+        return self.scheme in ("udpin", "tcpin")
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    id: str
+    url: str                         # normalised, e.g. "udpin://127.0.0.1:14540"
+    link: LinkUrl
+    system_id: int                   # MAVLink system id, 1..254
+    component_id: int = 1            # autopilot component
+    autopilot: Autopilot = "px4"
+    altitude_m: float = 10.0         # this vehicle's flight altitude above the origin (resolved)
+    # Never printed: repr=False keeps the key out of logs and tracebacks.
+    signing_key: bytes | None = field(default=None, repr=False)
+    signing_key_source: str | None = None   # "file:/path" or "env:NAME", for messages
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    north_m: float
+    east_m: float
+    arrival_radius_m: float = 5.0
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class FlockingSpec:
+    scheme: Scheme
+    params: FlockParams
+    obstacle_spacing_m: float = 1.0       # spacing of boundary points sampled from known obstacles
+    sensed_obstacles: bool = True         # feed OBSTACLE_DISTANCE returns to the avoidance rule
+    altitude_gain_1_s: float = 1.0        # vertical velocity = gain * altitude error, clipped
+    max_climb_m_s: float = 1.5
+
+
+@dataclass(frozen=True)
+class FailsafeSpec:
+    stale_after_s: float = 1.0            # telemetry older than this: vehicle held, excluded
+    stale_action: FenceAction = "hold"
+    lost_after_s: float = 5.0             # no heartbeat for this long: vehicle reported lost
+    abort_on_vehicle_failure: bool = False  # one vehicle failing a phase ends the whole flight
+    min_separation_m: float = 1.0         # pairs closer than this are reported as conflicts
+    min_vehicles: int = 1                 # fewer vehicles than this left flying: end the flight
+
+
+@dataclass(frozen=True)
+class GeofenceSpec:
+    polygon_ne_m: tuple[tuple[float, float], ...] | None = None   # counter-clockwise or not
+    ceiling_m: float | None = None        # altitude above origin, positive up
+    floor_m: float | None = None
+    action: FenceAction = "hold"
+
+
+@dataclass(frozen=True)
+class PhaseLimit:
+    timeout_s: float
+    retries: int = 0
+
+
+@dataclass(frozen=True)
+class PhasesSpec:
+    connect: PhaseLimit = PhaseLimit(15.0, 0)     # first heartbeat
+    preflight: PhaseLimit = PhaseLimit(20.0, 0)   # position, home, health
+    arm: PhaseLimit = PhaseLimit(5.0, 3)
+    takeoff: PhaseLimit = PhaseLimit(30.0, 2)     # reach altitude (within tolerance)
+    mode: PhaseLimit = PhaseLimit(5.0, 3)         # OFFBOARD / GUIDED / LAND / RTL switches
+    flock: PhaseLimit = PhaseLimit(600.0, 0)      # whole waypoint sequence
+    land: PhaseLimit = PhaseLimit(60.0, 1)        # touch down and disarm
+
+    def get(self, phase: str) -> PhaseLimit:
+        limit: PhaseLimit = getattr(self, phase)
+        return limit
+
+
+@dataclass(frozen=True)
+class GroundStationSpec:
+    system_id: int = 255
+    component_id: int = 190               # MAV_COMP_ID_MISSIONPLANNER, as GCS software uses
+
+
+@dataclass(frozen=True)
+class MqttSpec:
+    host: str = "127.0.0.1"
+    port: int = 1883
+    topic_prefix: str = "swarmctl"
+    client_id: str = ""                   # "" -> "swarmctl-<mission name>-<pid>"
+    rate_hz: float = 2.0                  # telemetry publish rate
+    commands: bool = True                 # subscribe <prefix>/command for operator commands
+    qos: int = 0
+
+
+@dataclass(frozen=True)
+class LogSpec:
+    directory: Path = Path("logs")        # relative to the working directory
+    tlog: bool = True
+    trace: bool = True
+    summary: bool = True
+
+
+@dataclass(frozen=True)
+class SitlVehicle:
+    """What the bundled SITL needs for one mission vehicle."""
+
+    vehicle_id: str
+    start_ne_m: tuple[float, float]       # in the mission frame
+    home: GeoPoint | None = None          # this vehicle's EKF origin; None = mission origin
+
+
+@dataclass(frozen=True)
+class SitlFault:
+    """A fault injected into the SITL; ``options`` pass through untouched."""
+
+    vehicle_id: str
+    kind: str                             # e.g. "link_loss"
+    at_s: float
+    duration_s: float | None = None       # None = for the rest of the run
+    options: tuple[tuple[str, Any], ...] = ()
+
+
+@dataclass(frozen=True)
+class SitlSpec:
+    """How ``swarmctl fly --sitl`` starts the bundled SITL for this mission."""
+
+    vehicles: tuple[SitlVehicle, ...]
+    speedup: float = 1.0
+    dynamics: str = "multicopter"
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    obstacles: tuple[Shape, ...] = ()     # default: the mission's obstacles
+    faults: tuple[SitlFault, ...] = ()
+    seed: int = 0
+    options: tuple[tuple[str, Any], ...] = ()   # passed to the SITL as-is
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission; build it with ``load_mission`` or ``parse_mission``."""
+
+    name: str
+    source: Path | None
+    origin: GeoPoint
+    altitude_m: float                     # default flight altitude above the origin
+    vehicles: tuple[VehicleSpec, ...]
+    waypoints: tuple[Waypoint, ...]
+    flocking: FlockingSpec
+    obstacles: tuple[Shape, ...] = ()
+    control_rate_hz: float = 20.0
+    failsafe: FailsafeSpec = FailsafeSpec()
+    geofence: GeofenceSpec | None = None
+    end: EndAction = "land"
+    phases: PhasesSpec = PhasesSpec()
+    ground_station: GroundStationSpec = GroundStationSpec()
+    mqtt: MqttSpec | None = None
+    log: LogSpec = LogSpec()
+    sitl: SitlSpec | None = None
+
+    def links(self) -> dict[str, tuple[VehicleSpec, ...]]:
+        """Vehicles grouped by link URL: the link layer opens each URL once."""
+        groups: dict[str, list[VehicleSpec]] = {}
+        for v in self.vehicles:
+            groups.setdefault(v.url, []).append(v)
+        return {url: tuple(vs) for url, vs in groups.items()}
+
+    def vehicle(self, vehicle_id: str) -> VehicleSpec:
+        for v in self.vehicles:
+            if v.id == vehicle_id:
+                return v
+        raise KeyError(vehicle_id)
