@@ -18,7 +18,7 @@ AckPolicy = Callable[[Any], int | None]  # COMMAND_LONG -> MAV_RESULT, or None =
 
 
 def accept_all(_: Any) -> int | None:
-    return mavlink.MAV_RESULT_ACCEPTED
+    return int(mavlink.MAV_RESULT_ACCEPTED)
 
 
 class _Proto(asyncio.DatagramProtocol):
