@@ -46,10 +46,16 @@ class FlockOutput:
     neighbour_count: NDArray[np.int64]
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    """eq. 12: v / |v|, or 0 where |v| = 0."""
+# Relative size below which a summed vector is taken as zero (eq. 12's "|v| = 0"): without it,
+# float round-off in a perfectly balanced sum (a vehicle at its neighbours' centre) would be
+# normalised into a full-weight vector pointing anywhere.
+_ZERO_REL = 1e-9
+
+
+def _unit(v: FloatArray, scale: float = 0.0) -> FloatArray:
+    """eq. 12: v / |v|, or 0 where |v| <= 1e-9 * scale (scale = the vector's natural size)."""
     norm = np.sqrt(np.einsum("...d,...d->...", v, v))[..., None]
-    out: FloatArray = np.divide(v, norm, out=np.zeros_like(v), where=norm > 0)
+    out: FloatArray = np.divide(v, norm, out=np.zeros_like(v), where=norm > _ZERO_REL * scale)
     return out
 
 
@@ -93,7 +99,7 @@ def _repulsion(
         push = -_segment_sum(edges.i, offsets, size)
         has_any = np.bincount(edges.i, minlength=size) > 0
         weight = np.where(has_any, fixed, 0.0)
-    return weight, weight[:, None] * _unit(push)
+    return weight, weight[:, None] * _unit(push, c)
 
 
 def _as_batch(a: FloatArray, batch_shape: tuple[int, ...], core_ndim: int, name: str) -> FloatArray:
@@ -103,7 +109,7 @@ def _as_batch(a: FloatArray, batch_shape: tuple[int, ...], core_ndim: int, name:
         full = np.broadcast_to(a, batch_shape + core)
     except ValueError as err:
         raise ValueError(f"{name}: shape {a.shape} does not match the batch shape {batch_shape}") from err
-    return full.reshape((-1, *core))
+    return full.reshape((int(np.prod(batch_shape, dtype=np.int64)), *core))
 
 
 def compute(
@@ -218,9 +224,9 @@ def compute(
     w_al = big_m * inv_m if scheme == "adaptive" else np.where(has_nb, fw.alignment, 0.0)
     w_co = big_m * inv_m if scheme == "adaptive" else np.where(has_nb, fw.cohesion, 0.0)
     weights["alignment"] = w_al
-    vectors["alignment"] = w_al[:, None] * _unit(mean_vel)
+    vectors["alignment"] = w_al[:, None] * _unit(mean_vel, params.max_speed)
     weights["cohesion"] = w_co
-    vectors["cohesion"] = w_co[:, None] * _unit(to_centre)
+    vectors["cohesion"] = w_co[:, None] * _unit(to_centre, params.perception_radius)
 
     # eq. 1 and the speed limits
     command = flat_vel + sum(vectors[r] for r in RULES)

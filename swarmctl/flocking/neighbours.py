@@ -30,7 +30,7 @@ __all__ = [
 SearchMethod = Literal["auto", "dense", "tree"]
 
 # Above this many vehicles per episode the tree wins (bench/bench_flocking.py measures it).
-DENSE_MAX_N = 96
+DENSE_MAX_N = 48
 # Above this many vehicle-obstacle pairs per episode the obstacle tree wins.
 DENSE_MAX_OBSTACLE_PAIRS = 200_000
 
@@ -78,11 +78,11 @@ def vehicle_edges(
         return _empty(d)
     if method == "dense":
         offset = positions[:, None, :, :] - positions[:, :, None, :]  # [b, i, j] = p_j - p_i
-        dist = np.sqrt(np.einsum("bijd,bijd->bij", offset, offset))
-        mask = (dist < radius) & active[:, :, None] & active[:, None, :]
+        dist2 = np.einsum("bijd,bijd->bij", offset, offset)
+        mask = (dist2 < radius * radius) & active[:, :, None] & active[:, None, :]
         mask &= ~np.eye(n, dtype=bool)[None]
         eb, ei, ej = np.nonzero(mask)
-        return Edges(eb * n + ei, eb * n + ej, offset[eb, ei, ej], dist[eb, ei, ej])
+        return Edges(eb * n + ei, eb * n + ej, offset[eb, ei, ej], np.sqrt(dist2[eb, ei, ej]))
     parts_i: list[IntArray] = []
     parts_j: list[IntArray] = []
     for e in range(b):
@@ -104,9 +104,9 @@ def vehicle_edges(
     ii, jj = ii[order], jj[order]
     flat = positions.reshape(-1, d)
     offset = flat[jj] - flat[ii]
-    dist = np.sqrt(np.einsum("ed,ed->e", offset, offset))
-    keep = dist < radius  # query_pairs includes the boundary; the law is strict
-    return Edges(ii[keep], jj[keep], offset[keep], dist[keep])
+    dist2 = np.einsum("ed,ed->e", offset, offset)
+    keep = dist2 < radius * radius  # query_pairs includes the boundary; the law is strict
+    return Edges(ii[keep], jj[keep], offset[keep], np.sqrt(dist2[keep]))
 
 
 def obstacle_edges(
@@ -127,12 +127,13 @@ def obstacle_edges(
         return _empty(d)
     if method == "dense":
         offset = obstacles[:, None, :, :] - positions[:, :, None, :]  # (B, N, K, D)
-        dist = np.sqrt(np.einsum("bikd,bikd->bik", offset, offset))
+        # Squared distances first: the square root is taken only on the few edges kept.
+        dist2 = np.einsum("bikd,bikd->bik", offset, offset)
         with np.errstate(invalid="ignore"):
-            mask = (dist < radius) & active[:, :, None]
+            mask = (dist2 < radius * radius) & active[:, :, None]
         eb, ei, ek = np.nonzero(mask)
         jb = eb if bo > 1 else np.zeros_like(eb)
-        return Edges(eb * n + ei, jb * k + ek, offset[eb, ei, ek], dist[eb, ei, ek])
+        return Edges(eb * n + ei, jb * k + ek, offset[eb, ei, ek], np.sqrt(dist2[eb, ei, ek]))
     parts_i: list[IntArray] = []
     parts_j: list[IntArray] = []
     shared_tree = None
@@ -161,6 +162,6 @@ def obstacle_edges(
     jj = np.concatenate(parts_j)
     flat_o = obstacles.reshape(-1, d)
     offset = flat_o[jj] - positions.reshape(-1, d)[ii]
-    dist = np.sqrt(np.einsum("ed,ed->e", offset, offset))
-    keep = dist < radius
-    return Edges(ii[keep], jj[keep], offset[keep], dist[keep])
+    dist2 = np.einsum("ed,ed->e", offset, offset)
+    keep = dist2 < radius * radius
+    return Edges(ii[keep], jj[keep], offset[keep], np.sqrt(dist2[keep]))

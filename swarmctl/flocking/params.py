@@ -162,8 +162,9 @@ class FlockParams:
         """Build params with d_min = ratio x min(separation_range, avoidance_range)."""
         if not (0.0 < ratio < 1.0):
             raise ParamsError(f"d_min ratio: must be in (0, 1), got {ratio!r}")
-        base = cls(**kwargs)  # type: ignore[arg-type]
-        return replace(base, d_min=ratio * min(base.separation_range, base.avoidance_range))
+        c_s = float(kwargs.get("separation_range", cls.separation_range))  # type: ignore[arg-type]
+        c_a = float(kwargs.get("avoidance_range", cls.avoidance_range))  # type: ignore[arg-type]
+        return cls(**{**kwargs, "d_min": ratio * min(c_s, c_a)})  # type: ignore[arg-type]
 
     def scaled(self, k: float) -> FlockParams:
         """The same law for lengths scaled by k (speeds unchanged)."""
