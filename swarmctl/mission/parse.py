@@ -498,10 +498,10 @@ def _geofence(sec: Section | None, origin: GeoPoint) -> GeofenceSpec | None:
             _position_ne(p, f"{sec.field('polygon')}[{i}]", sec.source, origin)
             for i, p in enumerate(points)
         )
-        if abs(_signed_area(polygon)) < 1e-6:
-            sec.fail("polygon", "has zero area")
         if not _is_simple(polygon):
             sec.fail("polygon", "edges cross each other; list vertices in order around the fence")
+        if abs(_signed_area(polygon)) < 1e-6:
+            sec.fail("polygon", "has zero area")
     ceiling = sec.optional_number("ceiling_m", minimum=0.0, exclusive_minimum=True)
     floor = sec.optional_number("floor_m", minimum=0.0)
     if ceiling is not None and floor is not None and floor >= ceiling:
