@@ -1,0 +1,42 @@
+# One-command entry points. Each target sets up what it needs (a virtualenv in .venv).
+VENV ?= .venv
+PYTHON ?= python3
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: help setup test lint unit fly demo bench clean
+
+help:
+	@echo "make fly    - fly missions/demo.yaml against the bundled SITL (the main job)"
+	@echo "make test   - ruff, mypy and the whole pytest suite (installs what it needs)"
+	@echo "make bench  - run the benchmarks in bench/"
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@touch $@
+
+setup: $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+
+test: $(STAMP)
+	@scripts/ensure-mosquitto
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+	$(BIN)/pytest
+
+fly: $(STAMP)
+	$(BIN)/swarmctl fly missions/demo.yaml --sitl
+
+demo: $(STAMP)
+	$(BIN)/swarmctl demo
+
+bench: $(STAMP)
+	$(BIN)/python -m bench.bench_flocking
+
+clean:
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis
