@@ -386,22 +386,55 @@ def test_phase_limits() -> None:
 # --- sitl section ----------------------------------------------------------------------------
 
 
-def test_sitl_grid_layout_and_explicit_start_and_home() -> None:
-    home = {"lat_deg": 47.3980, "lon_deg": 8.5460, "alt_m": 490.0}
+def test_sitl_layout_explicit_start_origin_offset_and_fault() -> None:
     m = parse_mission(with_(sitl={
         "speedup": 5,
         "layout": {"type": "line", "spacing_m": 3},
-        "vehicles": {"b": {"start_ne_m": [0, 20], "home": home}},
-        "faults": [{"vehicle": "b", "type": "link_loss", "at_s": 10, "direction": "both"}],
+        "vehicles": {"b": {"start_ne_m": [0, 20], "origin_offset_ned_m": [30, -12, 1.5]}},
+        "faults": [{"vehicle": "b", "type": "link", "at_s": 10, "loss_fraction": 1.0}],
+        "options": {"sim_rate_hz": 100},
     }))
     assert m.sitl is not None
-    starts = {sv.vehicle_id: sv.start_ne_m for sv in m.sitl.vehicles}
-    assert starts["b"] == (0.0, 20.0) and starts["a"] == (0.0, 0.0)
-    assert m.sitl.vehicles[1].home == GeoPoint(**home)
+    assert m.sitl.speedup == 5.0
+    assert m.sitl.start("b").start_ne_m == (0.0, 20.0)
+    assert m.sitl.start("a").start_ne_m == (0.0, 0.0)
+    assert m.sitl.start("b").origin_offset_ned_m == (30.0, -12.0, 1.5)
+    assert m.sitl.start("a").origin_offset_ned_m == (0.0, 0.0, 0.0)
     fault = m.sitl.faults[0]
-    assert (fault.vehicle_id, fault.kind, fault.at_s, fault.duration_s) == ("b", "link_loss",
-                                                                           10.0, None)
-    assert fault.options == (("direction", "both"),)
+    assert (fault.vehicle_id, fault.kind, fault.at_s) == ("b", "link", 10.0)
+    assert fault.options == (("loss_fraction", 1.0),)
+    assert m.sitl.options == (("sim_rate_hz", 100),)
+
+
+def test_sitl_grid_is_centred_and_spaced() -> None:
+    d = with_(vehicles=[{"count": 4, "id": "v{i}", "url": "udpin://:{port}", "port": 15000,
+                         "system_id": 1}],
+              sitl={"layout": {"spacing_m": 5, "center_ne_m": [10, 10]}})
+    m = parse_mission(d)
+    assert m.sitl is not None
+    starts = sorted(sv.start_ne_m for sv in m.sitl.vehicles)
+    assert starts == [(7.5, 7.5), (7.5, 12.5), (12.5, 7.5), (12.5, 12.5)]
+
+
+@pytest.mark.parametrize(
+    ("sitl", "field", "reason"),
+    [
+        ({"faults": [{"vehicle": "a", "type": "explode", "at_s": 1}]}, "sitl.faults[0].type",
+         "expected one of 'link'"),
+        ({"faults": [{"vehicle": "a", "type": "link", "loss": 1}]}, "sitl.faults[0].loss",
+         "did you mean 'loss_fraction'"),
+        ({"faults": [{"vehicle": "a", "type": "link", "loss_fraction": 2}]},
+         "sitl.faults[0].loss_fraction", "[0, 1]"),
+        ({"options": {"sim_rate": 10}}, "sitl.options.sim_rate", "did you mean 'sim_rate_hz'"),
+        ({"vehicles": {"zz": {}}}, "sitl.vehicles.zz", "no vehicle with id 'zz'"),
+        ({"layout": {"type": "spiral"}}, "sitl.layout.type", "expected one of"),
+        ({"wind_ned_m_s": [1, 2]}, "sitl.wind_ned_m_s", "got 2 values"),
+    ],
+)
+def test_sitl_section_mistakes(sitl: dict[str, Any], field: str, reason: str) -> None:
+    err = error_of(with_(sitl=sitl))
+    assert err.field == field, str(err)
+    assert reason in err.reason, str(err)
 
 
 def test_sitl_obstacles_default_to_the_missions() -> None:
@@ -412,7 +445,7 @@ def test_sitl_obstacles_default_to_the_missions() -> None:
 
 def test_sitl_fault_for_unknown_vehicle_suggests_one() -> None:
     err = error_of(with_(vehicles=[{"id": "px4-1", "url": "udpin://:1", "system_id": 1}],
-                         sitl={"faults": [{"vehicle": "px4_1", "type": "link_loss",
+                         sitl={"faults": [{"vehicle": "px4_1", "type": "link_silent",
                                            "at_s": 3}]}))
     assert err.field == "sitl.faults[0].vehicle" and "did you mean 'px4-1'" in err.reason
 

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NoReturn, TypeVar
 
 from swarmctl.errors import MissionError
 
-__all__ = ["MISSING", "Section", "describe", "fail"]
+__all__ = ["MISSING", "Section", "describe", "fail", "suggestion"]
 
 T = TypeVar("T")
 
@@ -97,8 +97,7 @@ class Section:
         for key in self.data:
             if key in known:
                 continue
-            close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.6)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            hint = suggestion(key, known)
             self.fail(key, f"unknown key{hint}")
 
     # --- typed getters ------------------------------------------------------------
@@ -220,6 +219,16 @@ def check_sequence(value: Any, field: str, source: str | None) -> Sequence[Any]:
     if not isinstance(value, Sequence) or isinstance(value, str | bytes):
         fail(field, f"expected a list, got {describe(value)}", source)
     return value
+
+
+def suggestion(word: str, known: Iterable[str]) -> str:
+    """' (did you mean 'x'?)' for the closest known word, or ''."""
+    options = sorted(known)
+    close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+    if not close:
+        # Abbreviations ("loss" for "loss_fraction") score low on similarity.
+        close = [k for k in options if k.startswith(word) or word.startswith(k)][:1]
+    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def _join(path: str, key: str) -> str:

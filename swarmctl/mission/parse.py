@@ -29,6 +29,7 @@ from swarmctl.mission._reader import (
     check_sequence,
     describe,
     fail,
+    suggestion,
 )
 from swarmctl.mission.schema import (
     AUTOPILOTS,
@@ -619,6 +620,18 @@ def _log(sec: Section | None) -> LogSpec:
 # --- sitl ----------------------------------------------------------------------------------------
 
 
+# The SITL's fault kinds and their numeric options (sitl_sim/config.py, docs/sitl.md),
+# repeated here because swarmctl never imports sitl_sim and `check` should catch typos.
+SITL_FAULT_KINDS: tuple[str, ...] = ("link", "gps_noise", "link_silent", "motor_failure")
+SITL_FAULT_OPTIONS: tuple[str, ...] = ("loss_fraction", "latency_ms", "jitter_ms", "std_m")
+# Settings `options` may pass to the SITL as-is; anything else is a typo.
+SITL_OPTIONS: tuple[str, ...] = (
+    "sim_rate_hz", "position_rate_hz", "collision_distance_m", "range_sensor_max_m",
+    "range_sensor_rate_hz", "time_constant_s", "max_accel_m_s2", "max_speed_m_s",
+    "wind_gust_std_m_s", "failsafe", "ports",
+)
+
+
 def _sitl(
     sec: Section | None,
     vehicles: Sequence[VehicleSpec],
@@ -628,38 +641,66 @@ def _sitl(
     if sec is None:
         return None
     ids = [v.id for v in vehicles]
-    speedup = sec.number("speedup", 1.0, minimum=0.0, exclusive_minimum=True, maximum=100.0)
-    dynamics = sec.choice("dynamics", ("ideal", "multicopter"), "multicopter")
-    wind = (0.0, 0.0, 0.0)
-    if sec.has("wind_ned_m_s"):
-        seq = sec.sequence("wind_ned_m_s")
-        if len(seq) != 3:
-            sec.fail("wind_ned_m_s", f"expected [north, east, down] in m/s, got {len(seq)} values")
-        f = sec.field("wind_ned_m_s")
-        wind = cast(
-            tuple[float, float, float],
-            tuple(check_number(x, f"{f}[{i}]", src, minimum=-30, maximum=30)
-                  for i, x in enumerate(seq)),
-        )
-    seed = sec.integer("seed", 0, minimum=0)
+    speedup = sec.number("speedup", 1.0, minimum=0.0, exclusive_minimum=True, maximum=1000.0)
+    wind = (
+        _vector3(sec, "wind_ned_m_s", limit=30.0) if sec.has("wind_ned_m_s") else (0.0, 0.0, 0.0)
+    )
+    seed = sec.integer("seed", 0, minimum=0, maximum=2**31 - 1)
     obstacles = (
         _obstacles(sec.raw("obstacles"), sec.field("obstacles"), src)
         if sec.has("obstacles")
         else mission_obstacles
     )
+    starts, offsets = _sitl_vehicles(sec, ids)
+    faults = tuple(
+        _sitl_fault(Section(entry, f"{sec.field('faults')}[{i}]", src), ids)
+        for i, entry in enumerate(sec.sequence("faults", []))
+    )
+    opts = sec.section("options")
+    options: tuple[tuple[str, Any], ...] = ()
+    if opts is not None:
+        opts.finish(SITL_OPTIONS)
+        options = tuple(opts.data.items())
+    sec.finish()
+    return SitlSpec(
+        vehicles=tuple(
+            SitlVehicle(vid, starts[vid], offsets.get(vid, (0.0, 0.0, 0.0))) for vid in ids
+        ),
+        speedup=speedup,
+        wind_ned_m_s=wind,
+        obstacles=obstacles,
+        faults=faults,
+        seed=seed,
+        options=options,
+    )
 
-    # start positions: explicit per vehicle, else a grid about layout.center_ne_m
+
+def _vector3(sec: Section, key: str, *, limit: float) -> tuple[float, float, float]:
+    seq = sec.sequence(key)
+    if len(seq) != 3:
+        sec.fail(key, f"expected [north, east, down], got {len(seq)} values")
+    f = sec.field(key)
+    n, e, d = (check_number(x, f"{f}[{i}]", sec.source, minimum=-limit, maximum=limit)
+               for i, x in enumerate(seq))
+    return n, e, d
+
+
+def _sitl_vehicles(
+    sec: Section, ids: Sequence[str]
+) -> tuple[dict[str, tuple[float, float]], dict[str, tuple[float, float, float]]]:
+    """Start positions (explicit, else a layout about center_ne_m) and EKF origin offsets."""
+    src = sec.source
     layout = sec.section("layout")
     spacing_m, center, kind = 4.0, (0.0, 0.0), "grid"
     if layout is not None:
-        kind = layout.choice("type", ("grid", "line"), "grid")
+        kind = layout.choice("type", ("grid", "line", "circle"), "grid")
         spacing_m = layout.number("spacing_m", spacing_m, minimum=0.5, maximum=1000.0)
         if layout.has("center_ne_m"):
             center = _pair(layout.raw("center_ne_m"), layout.field("center_ne_m"), src)
         layout.finish()
-    per_vehicle = sec.section("vehicles")
     starts: dict[str, tuple[float, float]] = {}
-    homes: dict[str, GeoPoint] = {}
+    offsets: dict[str, tuple[float, float, float]] = {}
+    per_vehicle = sec.section("vehicles")
     if per_vehicle is not None:
         for vid in per_vehicle.data:
             if vid not in ids:
@@ -668,61 +709,48 @@ def _sitl(
             assert one is not None
             if one.has("start_ne_m"):
                 starts[vid] = _pair(one.raw("start_ne_m"), one.field("start_ne_m"), src)
-            home = one.section("home")
-            if home is not None:
-                homes[vid] = _geo_point(home, require_alt=True)
+            if one.has("origin_offset_ned_m"):
+                offsets[vid] = _vector3(one, "origin_offset_ned_m", limit=100_000.0)
             one.finish()
-        per_vehicle.finish(list(per_vehicle.data))
+        per_vehicle.finish()
     unplaced = [vid for vid in ids if vid not in starts]
-    cols = max(1, math.ceil(math.sqrt(len(unplaced)))) if kind == "grid" else len(unplaced)
-    rows = math.ceil(len(unplaced) / cols) if unplaced else 0
-    for k, vid in enumerate(unplaced):
-        r, c = divmod(k, cols)
-        starts[vid] = (
-            center[0] + (r - (rows - 1) / 2) * spacing_m,
-            center[1] + (c - (cols - 1) / 2) * spacing_m,
-        )
-    sitl_vehicles = tuple(SitlVehicle(vid, starts[vid], homes.get(vid)) for vid in ids)
+    for vid, ne in zip(unplaced, _layout(kind, len(unplaced), spacing_m, center), strict=True):
+        starts[vid] = ne
+    return starts, offsets
 
-    faults: list[SitlFault] = []
-    for i, entry in enumerate(sec.sequence("faults", [])):
-        fsec = Section(entry, f"{sec.field('faults')}[{i}]", src)
-        vid = fsec.string("vehicle")
-        if vid not in ids:
-            _unknown_vehicle(fsec.field("vehicle"), vid, ids, src)
-        kind_name = fsec.string("type")
-        at_s = fsec.number("at_s", minimum=0.0)
-        duration = fsec.optional_number("duration_s", minimum=0.0, exclusive_minimum=True)
-        fault_options = tuple((k, v) for k, v in fsec.data.items()
-                              if k not in ("vehicle", "type", "at_s", "duration_s"))
-        for option, value in fault_options:
-            if not isinstance(value, int | float | str | bool):
-                fsec.fail(option, f"fault options must be numbers, strings or booleans, got "
-                          f"{describe(value)}")
-        fsec.finish([k for k, _ in fault_options])
-        faults.append(SitlFault(vid, kind_name, at_s, duration, fault_options))
 
-    opts = sec.section("options")
-    options = tuple(opts.data.items()) if opts is not None else ()
-    sec.finish()
-    return SitlSpec(
-        vehicles=sitl_vehicles,
-        speedup=speedup,
-        dynamics=dynamics,
-        wind_ned_m_s=wind,
-        obstacles=obstacles,
-        faults=tuple(faults),
-        seed=seed,
-        options=options,
+def _layout(kind: str, count: int, spacing_m: float,
+            center: tuple[float, float]) -> list[tuple[float, float]]:
+    """``count`` ground positions ``spacing_m`` apart, centred on ``center``."""
+    if count == 0:
+        return []
+    if kind == "circle":
+        radius = spacing_m / (2.0 * math.sin(math.pi / count)) if count > 1 else 0.0
+        return [(center[0] + radius * math.cos(2 * math.pi * k / count),
+                 center[1] + radius * math.sin(2 * math.pi * k / count)) for k in range(count)]
+    cols = max(1, math.ceil(math.sqrt(count))) if kind == "grid" else count
+    rows = math.ceil(count / cols)
+    return [(center[0] + (k // cols - (rows - 1) / 2) * spacing_m,
+             center[1] + (k % cols - (cols - 1) / 2) * spacing_m) for k in range(count)]
+
+
+def _sitl_fault(fsec: Section, ids: Sequence[str]) -> SitlFault:
+    vid = fsec.string("vehicle")
+    if vid not in ids:
+        _unknown_vehicle(fsec.field("vehicle"), vid, ids, fsec.source)
+    kind = fsec.choice("type", SITL_FAULT_KINDS)
+    at_s = fsec.number("at_s", 0.0, minimum=0.0)
+    options = tuple(
+        (name, fsec.number(name, minimum=0.0)) for name in SITL_FAULT_OPTIONS if fsec.has(name)
     )
+    if dict(options).get("loss_fraction", 0.0) > 1.0:
+        fsec.fail("loss_fraction", "must be in [0, 1]")
+    fsec.finish()
+    return SitlFault(vid, kind, at_s, options)
 
 
 def _unknown_vehicle(field: str, vid: str, ids: Sequence[str], src: str | None) -> None:
-    import difflib
-
-    close = difflib.get_close_matches(vid, ids, n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    fail(field, f"no vehicle with id {vid!r}{hint}", src)
+    fail(field, f"no vehicle with id {vid!r}{suggestion(vid, ids)}", src)
 
 
 # --- cross-section checks ------------------------------------------------------------------------

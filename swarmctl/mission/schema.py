@@ -186,33 +186,47 @@ class SitlVehicle:
     """What the bundled SITL needs for one mission vehicle."""
 
     vehicle_id: str
-    start_ne_m: tuple[float, float]       # in the mission frame
-    home: GeoPoint | None = None          # this vehicle's EKF origin; None = mission origin
+    start_ne_m: tuple[float, float]                  # on the ground, in the mission frame
+    # Where this vehicle's EKF origin sits in the mission frame (its LOCAL_POSITION_NED
+    # is relative to that point, as a real vehicle's is relative to where it booted).
+    origin_offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
 class SitlFault:
-    """A fault injected into the SITL; ``options`` pass through untouched."""
+    """A fault the SITL injects into one vehicle from ``at_s`` (sim time) on.
+
+    ``kind`` is one of the SITL's fault kinds (docs/sitl.md); ``options`` are its
+    numeric settings (loss_fraction, latency_ms, jitter_ms, std_m), passed through.
+    """
 
     vehicle_id: str
-    kind: str                             # e.g. "link_loss"
-    at_s: float
-    duration_s: float | None = None       # None = for the rest of the run
-    options: tuple[tuple[str, Any], ...] = ()
+    kind: str
+    at_s: float = 0.0
+    options: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True)
 class SitlSpec:
-    """How ``swarmctl fly --sitl`` starts the bundled SITL for this mission."""
+    """How ``swarmctl fly --sitl`` starts the bundled SITL for this mission.
+
+    The SITL's world origin is the mission origin, so its world frame is the
+    mission frame. ``options`` are further SITL settings passed through untouched.
+    """
 
     vehicles: tuple[SitlVehicle, ...]
     speedup: float = 1.0
-    dynamics: str = "multicopter"
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     obstacles: tuple[Shape, ...] = ()     # default: the mission's obstacles
     faults: tuple[SitlFault, ...] = ()
     seed: int = 0
-    options: tuple[tuple[str, Any], ...] = ()   # passed to the SITL as-is
+    options: tuple[tuple[str, Any], ...] = ()
+
+    def start(self, vehicle_id: str) -> SitlVehicle:
+        for sv in self.vehicles:
+            if sv.vehicle_id == vehicle_id:
+                return sv
+        raise KeyError(vehicle_id)
 
 
 @dataclass(frozen=True)
