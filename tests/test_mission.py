@@ -504,3 +504,15 @@ def test_top_level_not_a_mapping(tmp_path: Path) -> None:
 def test_every_shipped_mission_validates(path: Path) -> None:
     m = load_mission(path)
     assert m.vehicles and m.waypoints
+
+
+def test_the_complete_example_in_the_docs_validates() -> None:
+    import re
+
+    import yaml
+
+    text = (REPO / "docs" / "mission-format.md").read_text()
+    example = re.findall(r"```yaml\n(.*?)```", text, re.S)[0]
+    m = parse_mission(yaml.safe_load(example), "docs/mission-format.md")
+    assert len(m.vehicles) == 6 and m.mqtt is not None
+    assert m.waypoints[1].north_m == pytest.approx(75.0, abs=0.1)
