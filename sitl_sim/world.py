@@ -171,6 +171,21 @@ class ObstacleField:
             collide_with=fields[0].collide_with,
         )
 
+    def take(self, indices: ArrayLike) -> ObstacleField:
+        """The fields of a batched field at ``indices`` along its (single) batch axis."""
+        idx = np.asarray(indices, dtype=np.intp)
+        if len(self.batch_shape) != 1:
+            raise ValueError(f"take needs a field with one batch axis, got {self.batch_shape}")
+        return ObstacleField(
+            points=self.points[idx],
+            solid_points=self.solid_points[idx],
+            segments=self.segments[idx],
+            segment_polygon=self.segment_polygon[idx],
+            polygon_count=self.polygon_count,
+            circles=self.circles[idx],
+            collide_with=self.collide_with,
+        )
+
     # ------------------------------------------------------------ queries
     @property
     def batch_shape(self) -> tuple[int, ...]:

@@ -1,0 +1,325 @@
+"""Batched fast-time episodes: many episodes step together along compute's batch axis.
+
+This module owns the episode loop of reproduction.md, made configurable by
+``ProcedureSpec``: each frame runs ``updates_per_frame`` updates (law, dynamics,
+world edges), then the crash checks (obstacles always, drone pairs from
+``drone_collisions_from_frame`` on), then arrival, then the compactness sample over
+the drones still flying. An episode ends when no drone is left or at its frame cap.
+
+Updates are ``simultaneous`` (one law call for every drone) or ``sequential`` (the
+authors' program: drone after drone in list order, each seeing the others' newest
+state; N law calls per update). ``order`` = ``authors`` uses the authors' update
+order per scheme: adaptive moves and then takes the law's command evaluated at the
+moved position (``move_first``), conventional takes the command then moves
+(``command_first``).
+
+Speed: finished episodes leave the batch, and the law sees only the obstacle points
+that can matter. A cKDTree over every episode's points (episodes kept apart on a
+third axis) is queried with a margin; the candidate set is refreshed once any drone
+has moved more than the margin since, so it is exact, not an approximation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from sitl_sim.dynamics import DynamicsBackend, KinematicState, make_dynamics
+from sitl_sim.world import ObstacleField, WorldEdges, arrivals, drone_collisions
+from swarmctl.experiment.metrics import EpisodeResult, mean_pairwise_distance
+from swarmctl.experiment.scenario import episode_setup
+from swarmctl.experiment.spec import ExperimentSpec
+from swarmctl.flocking import RULES, FlockOutput, Scheme, compute
+from swarmctl.trace import Trace
+
+__all__ = ["run_episodes"]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+_FAR = 1.0e9  # padding for absent obstacle points: beyond every range, finite when squared
+_EPISODE_GAP = 1.0e7  # third-axis spacing that keeps episodes apart in the shared tree
+
+
+class _Candidates:
+    """Obstacle points near each live episode's drones, refreshed when drones move far."""
+
+    def __init__(self, points: FloatArray, radius: float, margin: float) -> None:
+        # points: (B, K, 2) with _FAR padding
+        self.all_points = points
+        b, k, _ = points.shape
+        valid = points[..., 0] < _FAR / 2
+        self.owner_flat = np.flatnonzero(valid.reshape(-1))  # global flat index of each tree row
+        flat = points.reshape(-1, 2)[self.owner_flat]
+        z = (self.owner_flat // max(k, 1)).astype(np.float64) * _EPISODE_GAP
+        self.tree = cKDTree(np.column_stack([flat, z])) if flat.size else None
+        self.k = k
+        self.b = b
+        self.radius = radius + margin
+        self.margin = margin
+        self.points = np.zeros((0, 0, 2))
+        self.reference = np.zeros((0, 0, 2))
+
+    def refresh(self, episodes: NDArray[np.intp], position: FloatArray, active: BoolArray) -> None:
+        live = episodes.size
+        mask = np.zeros((self.b, self.k), dtype=bool)
+        if self.tree is not None and active.any():
+            rows, cols = np.nonzero(active)
+            q = np.column_stack(
+                [position[rows, cols, :2], episodes[rows].astype(np.float64) * _EPISODE_GAP]
+            )
+            hits = self.tree.query_ball_point(q, self.radius, return_sorted=False)
+            if len(hits):
+                found = np.fromiter(
+                    (j for h in hits for j in h), dtype=np.intp, count=sum(len(h) for h in hits)
+                )
+                mask.reshape(-1)[self.owner_flat[found]] = True
+        sub = mask[episodes]
+        kc = max(int(sub.sum(axis=1).max(initial=0)), 1)
+        order = np.argsort(~sub, axis=1, kind="stable")[:, :kc]
+        pts = np.take_along_axis(self.all_points[episodes], order[..., None], axis=1)
+        keep = np.take_along_axis(sub, order, axis=1)
+        pts[~keep] = _FAR
+        self.points = pts.reshape(live, kc, 2)
+        self.reference = position[..., :2].copy()
+
+    def stale(self, position: FloatArray, active: BoolArray) -> bool:
+        moved = np.linalg.norm(position[..., :2] - self.reference, axis=-1)
+        return bool(np.any(moved[active] > self.margin))
+
+    def keep(self, rows: NDArray[np.intp]) -> None:
+        self.points = self.points[rows]
+        self.reference = self.reference[rows]
+
+
+@dataclass
+class _TraceRecorder:
+    """Collects one episode's per-update states and rule terms into a Trace."""
+
+    episode: int
+    units: str
+    dt: float
+    obstacle_points: FloatArray
+
+    def __post_init__(self) -> None:
+        self.time_s: list[float] = []
+        self.position: list[FloatArray] = []
+        self.velocity: list[FloatArray] = []
+        self.active: list[BoolArray] = []
+        self.weights: dict[str, list[FloatArray]] = {r: [] for r in RULES}
+        self.vectors: dict[str, list[FloatArray]] = {r: [] for r in RULES}
+
+    def record(
+        self,
+        t: float,
+        state: KinematicState,
+        active: BoolArray,
+        weights: dict[str, FloatArray],
+        vectors: dict[str, FloatArray],
+    ) -> None:
+        self.time_s.append(t)
+        self.position.append(state.position.copy())
+        self.velocity.append(state.velocity.copy())
+        self.active.append(active.copy())
+        for r in RULES:
+            self.weights[r].append(weights[r].copy())
+            self.vectors[r].append(vectors[r].copy())
+
+    def trace(self, target: tuple[float, float]) -> Trace:
+        t = len(self.time_s)
+        return Trace(
+            time_s=np.array(self.time_s, dtype=np.float64),
+            position=np.array(self.position),
+            velocity=np.array(self.velocity),
+            active=np.array(self.active, dtype=bool),
+            weights={r: np.array(self.weights[r]) for r in RULES},
+            vectors={r: np.array(self.vectors[r]) for r in RULES},
+            target=np.tile(np.asarray(target, dtype=np.float64), (t, 1)),
+            obstacle_points=self.obstacle_points,
+            units=self.units,
+        )
+
+
+def _backend(spec: ExperimentSpec, scheme: Scheme) -> tuple[DynamicsBackend, bool]:
+    """The dynamics backend and whether the law is evaluated at the moved position."""
+    dyn = spec.dynamics
+    if dyn.backend == "multicopter":
+        backend = make_dynamics(
+            "multicopter", time_constant_s=dyn.time_constant_s, max_accel_m_s2=dyn.max_accel_m_s2
+        )
+        return backend, False
+    order = spec.procedure.order
+    if order == "authors":
+        order = "move_first" if scheme == "adaptive" else "command_first"
+    return make_dynamics("ideal", order=order), order == "move_first"
+
+
+def run_episodes(
+    spec: ExperimentSpec,
+    scheme: Scheme,
+    episodes: Sequence[int],
+    trace_episode: int | None = None,
+    on_finished: Callable[[int], None] | None = None,
+) -> tuple[list[EpisodeResult], Trace | None]:
+    """Run the given episode indices of ``spec`` under ``scheme``, all in one batch.
+
+    Returns the results (in the order of ``episodes``) and the trace of
+    ``trace_episode`` if it is among them. ``on_finished(count)`` is called as
+    episodes end (for progress bars).
+    """
+    idx = np.asarray(list(episodes), dtype=np.intp)
+    b = idx.size
+    n = spec.drones
+    proc = spec.procedure
+    params = spec.flocking
+    dt = spec.dynamics.dt
+    backend, law_after_move = _backend(spec, scheme)
+    edges = WorldEdges(spec.edges, spec.world_size)
+    target = np.asarray(spec.target, dtype=np.float64)
+    wind = np.asarray(spec.dynamics.wind, dtype=np.float64)
+    wind_arg = wind if np.any(wind != 0.0) else None
+    cap = proc.frame_cap(scheme)
+    cd = proc.collision_distance
+
+    setups = [episode_setup(spec, int(e)) for e in idx]
+    fields = [f for _, f in setups]
+    position = np.stack([s for s, _ in setups]).astype(np.float64)
+    velocity = np.zeros_like(position)
+    state = KinematicState(position, velocity)
+    active = np.ones((b, n), dtype=bool)
+
+    k_max = max(f.points.shape[0] for f in fields)
+    has_obstacles = k_max > 0
+    points_mode = all(f.collide_with == "points" for f in fields)
+    stacked = ObstacleField.stack(fields) if has_obstacles and not points_mode else None
+    cands: _Candidates | None = None
+    if has_obstacles:
+        pts = np.full((b, k_max, 2), _FAR)
+        for i, f in enumerate(fields):
+            pts[i, : f.points.shape[0]] = f.points
+        reach = max(params.avoidance_range, cd)
+        cands = _Candidates(pts, reach, margin=0.5 * reach)
+
+    recorder: _TraceRecorder | None = None
+    if trace_episode is not None and trace_episode in set(idx.tolist()):
+        pos_in = int(np.flatnonzero(idx == trace_episode)[0])
+        recorder = _TraceRecorder(trace_episode, spec.units, dt, fields[pos_in].points)
+
+    live = np.arange(b, dtype=np.intp)  # rows of the original batch still running
+    comp_sum = np.zeros(b)
+    comp_frames = np.zeros(b, dtype=np.int64)
+    crashed_obs = np.zeros(b, dtype=np.int64)
+    crashed_drone = np.zeros(b, dtype=np.int64)
+    arrived = np.zeros(b, dtype=np.int64)
+    frames = np.zeros(b, dtype=np.int64)
+    capped = np.zeros(b, dtype=bool)
+    results: dict[int, EpisodeResult] = {}
+    updates = 0
+    frame = 0
+    if cands is not None:
+        cands.refresh(live, state.position, active)
+
+    def law(pos: FloatArray, vel: FloatArray, act: BoolArray) -> FlockOutput:
+        obstacles = cands.points if cands is not None else None
+        return compute(pos, vel, obstacles, target, params, scheme, act)
+
+    while live.size:
+        frame += 1
+        for _ in range(proc.updates_per_frame):
+            if cands is not None and cands.stale(state.position, active):
+                cands.refresh(live, state.position, active)
+            trace_row = (
+                int(np.flatnonzero(idx[live] == recorder.episode)[0])
+                if recorder is not None and recorder.episode in idx[live]
+                else None
+            )
+            if proc.update == "simultaneous":
+                eval_pos = state.position + state.velocity * dt if law_after_move else state.position
+                out = law(eval_pos, state.velocity, active)
+                state = backend.step(state, out.velocity, dt, wind_arg, moving=active)
+                weights, vectors = out.weights, out.vectors
+            else:
+                weights = {r: np.zeros((live.size, n)) for r in RULES}
+                vectors = {r: np.zeros_like(state.velocity) for r in RULES}
+                for i in range(n):
+                    moving = active.copy()
+                    moving[:, np.arange(n) != i] = False
+                    if not moving.any():
+                        continue
+                    eval_pos = state.position
+                    if law_after_move:
+                        eval_pos = state.position.copy()
+                        eval_pos[:, i] += state.velocity[:, i] * dt
+                    out = law(eval_pos, state.velocity, active)
+                    state = backend.step(state, out.velocity, dt, wind_arg, moving=moving)
+                    for r in RULES:
+                        weights[r][:, i] = out.weights[r][:, i]
+                        vectors[r][:, i] = out.vectors[r][:, i]
+            pos_e, vel_e = edges.apply(state.position, state.velocity)
+            state = KinematicState(pos_e, vel_e)
+            updates += 1
+            if recorder is not None and trace_row is not None:
+                recorder.record(
+                    updates * dt,
+                    KinematicState(state.position[trace_row], state.velocity[trace_row]),
+                    active[trace_row],
+                    {r: weights[r][trace_row] for r in RULES},
+                    {r: vectors[r][trace_row] for r in RULES},
+                )
+
+        # Crash checks, once per frame.
+        hit_obs = np.zeros_like(active)
+        if cands is not None:
+            if stacked is None:
+                diff = state.position[:, :, None, :2] - cands.points[:, None, :, :]
+                d2 = np.einsum("bnkd,bnkd->bnk", diff, diff).min(axis=-1)
+                hit_obs = (d2 < cd * cd) & active
+            else:
+                hit_obs = stacked.take(live).collides(state.position, cd) & active
+        hit_drone = np.zeros_like(active)
+        if frame >= proc.drone_collisions_from_frame:
+            hit_drone = drone_collisions(state.position, active, cd) & ~hit_obs
+        crashed_obs[live] += hit_obs.sum(axis=1)
+        crashed_drone[live] += hit_drone.sum(axis=1)
+        active = active & ~hit_obs & ~hit_drone
+        got_there = arrivals(state.position, active, target, spec.arrival_radius)
+        arrived[live] += got_there.sum(axis=1)
+        active = active & ~got_there
+
+        # Compactness: sampled over drones still flying; frames after the last is gone are not frames.
+        flying = active.any(axis=1)
+        comp = mean_pairwise_distance(state.position, active)
+        comp_sum[live] += np.where(flying, comp, 0.0)
+        comp_frames[live] += flying
+        frames[live] = frame
+        over = flying & (frame >= cap)
+        capped[live] |= over
+        done = ~flying | over
+        if done.any():
+            for row in live[done]:
+                cf = int(comp_frames[row])
+                results[int(idx[row])] = EpisodeResult(
+                    index=int(idx[row]),
+                    compactness=float(comp_sum[row] / cf) if cf else 0.0,
+                    crashed=int(crashed_obs[row] + crashed_drone[row]),
+                    crashed_obstacle=int(crashed_obs[row]),
+                    crashed_drone=int(crashed_drone[row]),
+                    arrived=int(arrived[row]),
+                    frames=int(frames[row]),
+                    capped=bool(capped[row]),
+                )
+            if on_finished is not None:
+                on_finished(int(done.sum()))
+            keep = np.flatnonzero(~done)
+            live = live[keep]
+            state = KinematicState(state.position[keep], state.velocity[keep])
+            active = active[keep]
+            if cands is not None:
+                cands.keep(keep)
+
+    trace = recorder.trace(spec.target) if recorder is not None else None
+    return [results[int(e)] for e in idx], trace

@@ -1,0 +1,448 @@
+"""Experiment files: the YAML schema of a fast-time scenario, validated into an ExperimentSpec.
+
+This module owns what an experiment file may say (documented in docs/experiments.md)
+and turns it into plain, picklable dataclasses that worker processes receive.
+``spec_to_dict`` gives back a complete dict (every default filled in) that
+``spec_from_dict`` reads to an equal spec, so a results file can regenerate its run.
+Every validation failure is a MissionError naming the field, e.g.
+``procedure.frame_cap.adaptive: must be at least 1, got 0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from swarmctl.errors import MissionError, ParamsError
+from swarmctl.flocking import FixedWeights, FlockParams
+from swarmctl.mission._reader import Section, check_number, check_sequence
+from swarmctl.obstacles import parse_obstacles
+
+__all__ = [
+    "DynamicsSpec",
+    "ExperimentSpec",
+    "LayoutSpec",
+    "ProcedureSpec",
+    "apply_override",
+    "load_experiment",
+    "place_shape",
+    "spec_from_dict",
+    "spec_to_dict",
+]
+
+Generator = Literal["none", "paper", "random", "fixed"]
+UpdateMode = Literal["simultaneous", "sequential"]
+UpdateOrder = Literal["authors", "command_first", "move_first"]
+CappedPolicy = Literal["exclude", "include"]
+
+_PARAM_KEYS = tuple(
+    f.name for f in dataclasses.fields(FlockParams) if f.name != "fixed_weights"
+)
+
+_NULLABLE = frozenset({"min_speed", "min_speed_reset", "separation_factor", "avoidance_factor"})
+
+
+@dataclass(frozen=True)
+class LayoutSpec:
+    """How each episode's obstacles are made.
+
+    ``paper``: the paper's generator (8 diamonds + walls; ``count`` and ``walls``
+    adjustable). ``random``: ``count`` copies of ``shape`` (a dict without its
+    position) placed uniformly in ``region``. ``fixed``: the same ``shapes`` every
+    episode. ``none``: an empty sky.
+    """
+
+    generator: Generator = "none"
+    count: int = 8
+    walls: bool = True
+    region: tuple[float, float, float, float] = (200.0, 200.0, 950.0, 450.0)
+    shape: dict[str, Any] = field(default_factory=lambda: {"type": "circle", "radius": 15.0})
+    shapes: tuple[dict[str, Any], ...] = ()
+    spacing: float = 5.0
+    collide_with: Literal["shapes", "points"] = "shapes"
+
+
+@dataclass(frozen=True)
+class DynamicsSpec:
+    """Which backend moves the drones, its options, and the time per update."""
+
+    backend: Literal["ideal", "multicopter"] = "ideal"
+    dt: float = 1.0
+    time_constant_s: float = 0.5
+    max_accel_m_s2: float = 5.0
+    wind: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ProcedureSpec:
+    """How an episode is run and scored (reproduction.md's procedure, made explicit)."""
+
+    updates_per_frame: int = 1
+    update: UpdateMode = "simultaneous"
+    order: UpdateOrder = "command_first"
+    collision_distance: float = 8.0
+    drone_collisions_from_frame: int = 0
+    frame_cap_adaptive: int = 2000
+    frame_cap_conventional: int = 2000
+    capped_episodes: CappedPolicy = "include"
+
+    def frame_cap(self, scheme: str) -> int:
+        return self.frame_cap_adaptive if scheme == "adaptive" else self.frame_cap_conventional
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    """A complete fast-time scenario."""
+
+    name: str
+    description: str = ""
+    units: Literal["unit", "m"] = "unit"
+    world_size: tuple[float, float] = (1200.0, 700.0)
+    edges: Literal["wrap", "walls", "open"] = "wrap"
+    target: tuple[float, float] = (1150.0, 650.0)
+    arrival_radius: float = 50.0
+    layout: LayoutSpec = field(default_factory=LayoutSpec)
+    drones: int = 10
+    start_region: tuple[float, float, float, float] = (30.0, 30.0, 200.0, 116.7)
+    flocking_preset: Literal["paper", "authors_code"] = "paper"
+    flocking: FlockParams = field(default_factory=FlockParams.paper)
+    dynamics: DynamicsSpec = field(default_factory=DynamicsSpec)
+    procedure: ProcedureSpec = field(default_factory=ProcedureSpec)
+    episodes: int = 200
+    seed: int = 0
+
+    def with_conventional_weight(self, weight: float) -> ExperimentSpec:
+        """The conventional separation = avoidance weight set to ``weight`` (the Fig. 2 sweep)."""
+        fw = replace(self.flocking.fixed_weights, separation=weight, avoidance=weight)
+        return replace(self, flocking=replace(self.flocking, fixed_weights=fw))
+
+
+# ------------------------------------------------------------------ reading
+
+
+def _box(sec: Section, key: str, default: tuple[float, float, float, float]) -> tuple[
+    float, float, float, float
+]:
+    if not sec.has(key):
+        return default
+    seq = check_sequence(sec.raw(key), sec.field(key), sec.source)
+    if len(seq) != 4:
+        sec.fail(key, f"expected [min_x, min_y, max_x, max_y], got {len(seq)} numbers")
+    vals = [check_number(v, f"{sec.field(key)}[{i}]", sec.source) for i, v in enumerate(seq)]
+    if not (vals[2] > vals[0] and vals[3] > vals[1]):
+        sec.fail(key, "max must exceed min on both axes")
+    return vals[0], vals[1], vals[2], vals[3]
+
+
+def _pair(sec: Section, key: str, default: tuple[float, float], positive: bool = False) -> tuple[
+    float, float
+]:
+    if not sec.has(key):
+        return default
+    seq = check_sequence(sec.raw(key), sec.field(key), sec.source)
+    if len(seq) != 2:
+        sec.fail(key, f"expected [x, y], got {len(seq)} numbers")
+    vals = [
+        check_number(
+            v,
+            f"{sec.field(key)}[{i}]",
+            sec.source,
+            minimum=0.0 if positive else None,
+            exclusive_minimum=positive,
+        )
+        for i, v in enumerate(seq)
+    ]
+    return vals[0], vals[1]
+
+
+def _layout(sec: Section | None) -> LayoutSpec:
+    d = LayoutSpec()
+    if sec is None:
+        return d
+    gen = sec.choice("generator", ("none", "paper", "random", "fixed"), d.generator)
+    count = sec.integer("count", d.count, minimum=0, maximum=100_000)
+    walls = sec.boolean("walls", d.walls)
+    region = _box(sec, "region", d.region)
+    spacing = sec.number("spacing", d.spacing, minimum=0.0, exclusive_minimum=True)
+    collide = sec.choice("collide_with", ("shapes", "points"), "points" if gen == "paper" else "shapes")
+    shape: dict[str, Any] = dict(d.shape)
+    if sec.has("shape"):
+        raw = sec.raw("shape")
+        if not isinstance(raw, Mapping):
+            sec.fail("shape", "expected a mapping such as {type: circle, radius: 15}")
+        shape = {str(k): v for k, v in raw.items()}
+        # Validate by placing it once at the origin.
+        place_shape(shape, 0.0, 0.0, sec.field("shape"), sec.source)
+    shapes: tuple[dict[str, Any], ...] = ()
+    if sec.has("shapes"):
+        raw_list = check_sequence(sec.raw("shapes"), sec.field("shapes"), sec.source)
+        try:
+            parse_obstacles(raw_list, sec.field("shapes"))
+        except MissionError as err:
+            raise MissionError(err.field, err.reason, sec.source) from None
+        shapes = tuple({str(k): v for k, v in s.items()} for s in raw_list)
+    if gen == "fixed" and not shapes:
+        sec.fail("shapes", "a fixed layout needs a list of shapes")
+    sec.finish()
+    return LayoutSpec(gen, count, walls, region, shape, shapes, spacing, collide)  # type: ignore[arg-type]
+
+
+def place_shape(shape: Mapping[str, Any], x: float, y: float, field_name: str, source: str | None) -> Any:
+    """The template shape with its reference point (centre, or left vertex) at (x, y)."""
+    from swarmctl.obstacles import parse_obstacle
+
+    spec = dict(shape)
+    kind = spec.get("type")
+    if kind == "diamond":
+        spec.setdefault("left", [x, y])
+        spec["left"] = [x, y]
+    elif kind in ("circle", "box"):
+        spec["center"] = [x, y]
+    elif kind in ("polygon", "points"):
+        key = "vertices" if kind == "polygon" else "points"
+        pts = spec.get(key)
+        if isinstance(pts, list):
+            spec[key] = [[float(p[0]) + x, float(p[1]) + y] for p in pts if isinstance(p, list)]
+    try:
+        return parse_obstacle(spec, field_name)
+    except MissionError as err:
+        raise MissionError(err.field, err.reason, source) from None
+
+
+def _flocking(sec: Section | None) -> tuple[str, FlockParams]:
+    if sec is None:
+        return "paper", FlockParams.paper()
+    preset = sec.choice("preset", ("paper", "authors_code"), "paper")
+    base = FlockParams.paper() if preset == "paper" else FlockParams.authors_code()
+    changes: dict[str, Any] = {}
+    for key in _PARAM_KEYS:
+        if key in _NULLABLE and key in sec.data and sec.data[key] is None:
+            sec.raw(key, None)
+            changes[key] = None  # null switches an optional limit or factor off
+            continue
+        if not sec.has(key):
+            continue
+        if key == "conventional_repulsion":
+            changes[key] = sec.choice(key, ("unit", "raw"))
+        else:
+            changes[key] = sec.number(key)
+    fw = base.fixed_weights
+    fws = sec.section("fixed_weights")
+    if fws is not None:
+        fw = FixedWeights(
+            **{
+                r: fws.number(r, getattr(fw, r), minimum=0.0)
+                for r in ("separation", "avoidance", "migration", "alignment", "cohesion")
+            }
+        )
+        fws.finish()
+    sec.finish()
+    try:
+        return preset, replace(base, fixed_weights=fw, **changes)
+    except ParamsError as err:
+        raise MissionError(sec.field(str(err).split(":")[0]), str(err), sec.source) from None
+
+
+def _dynamics(sec: Section | None) -> DynamicsSpec:
+    d = DynamicsSpec()
+    if sec is None:
+        return d
+    out = DynamicsSpec(
+        backend=sec.choice("backend", ("ideal", "multicopter"), d.backend),  # type: ignore[arg-type]
+        dt=sec.number("dt", d.dt, minimum=0.0, exclusive_minimum=True),
+        time_constant_s=sec.number(
+            "time_constant_s", d.time_constant_s, minimum=0.0, exclusive_minimum=True
+        ),
+        max_accel_m_s2=sec.number(
+            "max_accel_m_s2", d.max_accel_m_s2, minimum=0.0, exclusive_minimum=True
+        ),
+        wind=_pair(sec, "wind", d.wind),
+    )
+    sec.finish()
+    return out
+
+
+def _procedure(sec: Section | None) -> ProcedureSpec:
+    d = ProcedureSpec()
+    if sec is None:
+        return d
+    cap_a, cap_c = d.frame_cap_adaptive, d.frame_cap_conventional
+    if sec.has("frame_cap"):
+        raw = sec.raw("frame_cap")
+        if isinstance(raw, int) and not isinstance(raw, bool):
+            cap_a = cap_c = sec.integer("frame_cap", minimum=1)
+        else:
+            caps = sec.section("frame_cap")
+            assert caps is not None
+            cap_a = caps.integer("adaptive", cap_a, minimum=1)
+            cap_c = caps.integer("conventional", cap_c, minimum=1)
+            caps.finish()
+    out = ProcedureSpec(
+        updates_per_frame=sec.integer("updates_per_frame", d.updates_per_frame, minimum=1, maximum=100),
+        update=sec.choice("update", ("simultaneous", "sequential"), d.update),  # type: ignore[arg-type]
+        order=sec.choice("order", ("authors", "command_first", "move_first"), d.order),  # type: ignore[arg-type]
+        collision_distance=sec.number("collision_distance", d.collision_distance, minimum=0.0),
+        drone_collisions_from_frame=sec.integer(
+            "drone_collisions_from_frame", d.drone_collisions_from_frame, minimum=0
+        ),
+        frame_cap_adaptive=cap_a,
+        frame_cap_conventional=cap_c,
+        capped_episodes=sec.choice("capped_episodes", ("exclude", "include"), d.capped_episodes),  # type: ignore[arg-type]
+    )
+    sec.finish()
+    return out
+
+
+def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
+    """Validate a parsed experiment document; MissionError names the offending field."""
+    top = Section(data, "", source)
+    d = ExperimentSpec(name="")
+    name = top.string("name", Path(source).stem if source else "experiment")
+    description = top.string("description", "", non_empty=False)
+    units = top.choice("units", ("unit", "m"), d.units)
+    world = top.section("world")
+    size, edges, target, arrival, layout = d.world_size, d.edges, d.target, d.arrival_radius, d.layout
+    if world is not None:
+        size = _pair(world, "size", size, positive=True)
+        edges = world.choice("edges", ("wrap", "walls", "open"), edges)  # type: ignore[assignment]
+        target = _pair(world, "target", target)
+        arrival = world.number("arrival_radius", arrival, minimum=0.0)
+        layout = _layout(world.section("obstacles"))
+        world.finish()
+    swarm = top.section("swarm")
+    drones, region = d.drones, d.start_region
+    if swarm is not None:
+        drones = swarm.integer("drones", drones, minimum=1, maximum=100_000)
+        region = _box(swarm, "start_region", region)
+        swarm.finish()
+    preset, params = _flocking(top.section("flocking"))
+    dynamics = _dynamics(top.section("dynamics"))
+    procedure = _procedure(top.section("procedure"))
+    episodes = top.integer("episodes", d.episodes, minimum=1, maximum=10_000_000)
+    seed = top.integer("seed", d.seed, minimum=0)
+    top.finish()
+    return ExperimentSpec(
+        name=name,
+        description=description,
+        units=units,  # type: ignore[arg-type]
+        world_size=size,
+        edges=edges,
+        target=target,
+        arrival_radius=arrival,
+        layout=layout,
+        drones=drones,
+        start_region=region,
+        flocking_preset=preset,  # type: ignore[arg-type]
+        flocking=params,
+        dynamics=dynamics,
+        procedure=procedure,
+        episodes=episodes,
+        seed=seed,
+    )
+
+
+def load_experiment(path: str | Path) -> ExperimentSpec:
+    """Read and validate an experiment YAML file; errors are one line naming file and field."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MissionError("file", "no such experiment file", str(p)) from None
+    except OSError as err:
+        raise MissionError("file", f"cannot read: {err.strerror}", str(p)) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "file"
+        raise MissionError(where, f"not valid YAML: {getattr(err, 'problem', err)}", str(p)) from None
+    return spec_from_dict(data, str(p))
+
+
+def apply_override(data: dict[str, Any], assignment: str) -> None:
+    """Apply ``a.b.c=value`` (value parsed as YAML) to a spec dict in place (the --set option)."""
+    key, sep, text = assignment.partition("=")
+    if not sep or not key.strip():
+        raise MissionError(
+            "--set", f"expected KEY=VALUE such as procedure.collision_distance=8, got {assignment!r}"
+        )
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise MissionError(f"--set {key}", f"value {text!r} is not valid YAML") from None
+    node: dict[str, Any] = data
+    parts = key.strip().split(".")
+    for part in parts[:-1]:
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise MissionError(f"--set {key}", f"{part} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+# ------------------------------------------------------------------ writing
+
+
+def spec_to_dict(spec: ExperimentSpec) -> dict[str, Any]:
+    """Every setting of ``spec`` as an experiment-file dict (defaults filled in)."""
+    p = spec.flocking
+    flocking: dict[str, Any] = {"preset": spec.flocking_preset}
+    for key in _PARAM_KEYS:
+        flocking[key] = getattr(p, key)
+    flocking["fixed_weights"] = p.fixed_weights.as_dict()
+    lay = spec.layout
+    layout: dict[str, Any] = {
+        "generator": lay.generator,
+        "count": lay.count,
+        "walls": lay.walls,
+        "region": list(lay.region),
+        "shape": dict(lay.shape),
+        "spacing": lay.spacing,
+        "collide_with": lay.collide_with,
+    }
+    if lay.shapes:
+        layout["shapes"] = [dict(s) for s in lay.shapes]
+    dyn = spec.dynamics
+    proc = spec.procedure
+    return {
+        "name": spec.name,
+        "description": spec.description,
+        "units": spec.units,
+        "world": {
+            "size": list(spec.world_size),
+            "edges": spec.edges,
+            "target": list(spec.target),
+            "arrival_radius": spec.arrival_radius,
+            "obstacles": layout,
+        },
+        "swarm": {"drones": spec.drones, "start_region": list(spec.start_region)},
+        "flocking": flocking,
+        "dynamics": {
+            "backend": dyn.backend,
+            "dt": dyn.dt,
+            "time_constant_s": dyn.time_constant_s,
+            "max_accel_m_s2": dyn.max_accel_m_s2,
+            "wind": list(dyn.wind),
+        },
+        "procedure": {
+            "updates_per_frame": proc.updates_per_frame,
+            "update": proc.update,
+            "order": proc.order,
+            "collision_distance": proc.collision_distance,
+            "drone_collisions_from_frame": proc.drone_collisions_from_frame,
+            "frame_cap": {
+                "adaptive": proc.frame_cap_adaptive,
+                "conventional": proc.frame_cap_conventional,
+            },
+            "capped_episodes": proc.capped_episodes,
+        },
+        "episodes": spec.episodes,
+        "seed": spec.seed,
+    }
