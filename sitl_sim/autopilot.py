@@ -1,0 +1,658 @@
+"""One vehicle's simulated flight controller: commands, modes, setpoints, failsafes.
+
+Owns the state machine (arm/disarm, takeoff, land, RTL, PX4 OFFBOARD / ArduPilot
+GUIDED, offboard-loss and geofence failsafes, auto-disarm) and the reply to every
+command (COMMAND_ACK with PX4-like results). Flavour numbers come from the
+profile in ``flavours.py``; motion goes through the vehicle's row of the shared
+:class:`~sitl_sim.fleet.Fleet`. Input is decoded pymavlink messages, output is
+pymavlink message objects handed to ``send``; no sockets, no clock of its own.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sitl_sim.codec import mavlink
+from sitl_sim.config import SimConfig, VehicleConfig
+from sitl_sim.flavours import Behaviour, Profile, make_profile
+from sitl_sim.fleet import Fleet
+from sitl_sim.origins import Origins
+
+__all__ = ["STREAM_DEFAULTS_HZ", "Autopilot", "LandedState"]
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+ACCEPTED: int = mavlink.MAV_RESULT_ACCEPTED
+TEMPORARILY_REJECTED: int = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+DENIED: int = mavlink.MAV_RESULT_DENIED
+UNSUPPORTED: int = mavlink.MAV_RESULT_UNSUPPORTED
+FAILED: int = mavlink.MAV_RESULT_FAILED
+
+FORCE_MAGIC = 21196  # ARM_DISARM param2 that forces (dis)arming, as in PX4 and ArduPilot
+MAX_SPEED_M_S = 100.0  # setpoints beyond this are absurd for a quadcopter: rejected
+MAX_RANGE_M = 100_000.0
+
+
+class LandedState:
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+# Streamed messages and their default rates (Hz); SET_MESSAGE_INTERVAL changes them per vehicle.
+STREAM_DEFAULTS_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 2.0,
+    "ATTITUDE": 10.0,
+    "BATTERY_STATUS": 0.5,
+    "GPS_RAW_INT": 1.0,
+    "HOME_POSITION": 0.5,
+    "GPS_GLOBAL_ORIGIN": 0.2,
+    "LOCAL_POSITION_NED": -1.0,  # -1: use config.position_rate_hz
+    "GLOBAL_POSITION_INT": -1.0,
+    "OBSTACLE_DISTANCE": -2.0,  # -2: use config.range_sensor_rate_hz
+}
+MSG_IDS: dict[str, int] = {
+    "HEARTBEAT": 0,
+    "SYS_STATUS": 1,
+    "GPS_RAW_INT": 24,
+    "ATTITUDE": 30,
+    "LOCAL_POSITION_NED": 32,
+    "GLOBAL_POSITION_INT": 33,
+    "GPS_GLOBAL_ORIGIN": 49,
+    "BATTERY_STATUS": 147,
+    "AUTOPILOT_VERSION": 148,
+    "EXTENDED_SYS_STATE": 245,
+    "HOME_POSITION": 242,
+    "OBSTACLE_DISTANCE": 330,
+}
+NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
+STREAMS: tuple[str, ...] = tuple(STREAM_DEFAULTS_HZ)
+STREAM_INDEX: dict[int, int] = {MSG_IDS[name]: k for k, name in enumerate(STREAMS)}
+
+
+def default_rates_hz(config: SimConfig) -> FloatArray:
+    """Default rate of each entry of STREAMS for this config."""
+    out = []
+    for name in STREAMS:
+        hz = STREAM_DEFAULTS_HZ[name]
+        if hz == -1.0:
+            hz = config.position_rate_hz
+        elif hz == -2.0:
+            hz = config.range_sensor_rate_hz
+        out.append(hz)
+    return np.array(out)
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class Autopilot:
+    """The flight controller of vehicle ``index``; ``send`` delivers its replies and events."""
+
+    def __init__(
+        self,
+        index: int,
+        vehicle: VehicleConfig,
+        config: SimConfig,
+        fleet: Fleet,
+        origins: Origins,
+        send: Callable[[Any], None],
+        rates_hz: FloatArray,
+        next_due_s: FloatArray,
+    ) -> None:
+        self.index = index
+        self.vehicle = vehicle
+        self.system_id = vehicle.system_id
+        self.config = config
+        self.fs = config.failsafe
+        self.fleet = fleet
+        self.origins = origins
+        self.send = send
+        self.profile: Profile = make_profile(vehicle.flavour, config.failsafe)
+        self.custom_mode = self.profile.boot_mode
+        self.behaviour = self.profile.modes.get(self.custom_mode, Behaviour.IDLE)
+        self.armed = False
+        self.armed_at_s = 0.0
+        self.ground_since_s = 0.0
+        self.landed_state = LandedState.ON_GROUND
+        self.home_world = np.array(vehicle.start_ned_m, dtype=np.float64)
+        self.takeoff_target_down = 0.0
+        self.rtl_phase = 0
+        self.fence_breached = False
+        self.motor_failed = False
+        self.link_silent = False
+        self.crash_reported = False
+        self.battery_used_s = 0.0
+        self.rtl_down = 0.0
+        self.sp_use_pos = np.zeros(3, dtype=bool)
+        self.sp_use_vel = np.zeros(3, dtype=bool)
+        self.sp_pos = np.zeros(3)
+        self.sp_vel = np.zeros(3)
+        self.sp_yaw: float | None = None
+        # Setpoint stream bookkeeping (PX4 wants a stream before OFFBOARD, both time out).
+        self.last_setpoint_s = -math.inf
+        self.stream_start_s = -math.inf
+        self.setpoint_is_velocity = False
+        self.setpoint_timed_out = False
+        self.rejected_setpoints = 0
+        self.now_s = 0.0
+        # Views into the simulator's (N, len(STREAMS)) schedule arrays.
+        self.rates_hz = rates_hz
+        self.next_due_s = next_due_s
+        self.requested_once: list[int] = []
+        self.cruise_speed_m_s = self.fs.cruise_speed_m_s
+        fleet.hold_here(index)
+        self._handlers: dict[str, Callable[[Any], None]] = {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode_msg,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+        }
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def mode_name(self) -> str:
+        return self.profile.mode_name(self.custom_mode)
+
+    @property
+    def crashed(self) -> bool:
+        return bool(self.fleet.crashed[self.index])
+
+    @property
+    def position(self) -> FloatArray:
+        row: FloatArray = self.fleet.position_ned_m[self.index]
+        return row
+
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        log.info("vehicle %d: %s", self.system_id, text, extra={"system_id": self.system_id})
+        self.send(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def _ack(self, msg: Any, result: int) -> None:
+        self.send(
+            mavlink.MAVLink_command_ack_message(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def _set_behaviour(self, behaviour: Behaviour, custom_mode: int | None = None) -> None:
+        self.behaviour = behaviour
+        self.custom_mode = self.profile.mode_of(behaviour) if custom_mode is None else custom_mode
+        i = self.index
+        f = self.fleet
+        f.horizontal_limit_m_s[i] = self.cruise_speed_m_s
+        f.vertical_limit_m_s[i] = self.fs.climb_speed_m_s
+        if behaviour in (Behaviour.HOLD, Behaviour.IDLE, Behaviour.SETPOINT):
+            # SETPOINT starts from a hold until the next setpoint arrives.
+            f.hold_here(i)
+        elif behaviour is Behaviour.TAKEOFF:
+            target = self.position.copy()
+            target[2] = self.takeoff_target_down
+            f.set_position(i, target)
+        elif behaviour is Behaviour.LAND:
+            self._start_land()
+        elif behaviour is Behaviour.RTL:
+            self.rtl_phase = 0
+            self._rtl_step()
+
+    def _start_land(self) -> None:
+        i = self.index
+        target = self.position.copy()
+        self.fleet.set_position(i, target)
+        self.fleet.target_mask[i, 2] = 0.0
+        self.fleet.velocity_ff_ned_m_s[i] = (0.0, 0.0, self.fs.land_speed_m_s)
+
+    def _rtl_altitude_down(self) -> float:
+        return float(min(self.position[2], self.home_world[2] - self.fs.rtl_alt_m))
+
+    def _rtl_step(self) -> None:
+        """Advance RTL: climb, fly home, land (phases 0, 1, 2)."""
+        i = self.index
+        pos = self.position
+        if self.rtl_phase == 0:
+            self.rtl_down = self._rtl_altitude_down()
+            self.fleet.set_position(i, np.array([pos[0], pos[1], self.rtl_down]))
+            if abs(pos[2] - self.rtl_down) < 0.3:
+                self.rtl_phase = 1
+        if self.rtl_phase == 1:
+            target = np.array([self.home_world[0], self.home_world[1], self.rtl_down])
+            self.fleet.set_position(i, target)
+            if np.hypot(*(pos[:2] - target[:2])) < 0.5:
+                self.rtl_phase = 2
+                self._start_land()
+                self.landed_state = LandedState.LANDING
+
+    # ------------------------------------------------------------------ input
+    def handle(self, msg: Any, now_s: float) -> None:
+        """One decoded message addressed (or broadcast) to this vehicle's link."""
+        self.now_s = now_s
+        if self.link_silent:
+            return
+        handler = self._handlers.get(msg.get_type())
+        if handler is not None:
+            handler(msg)
+
+    def _addressed(self, target_system: int, target_component: int | None = None) -> bool:
+        if target_system not in (0, self.system_id):
+            return False
+        return target_component is None or target_component in (0, 1)
+
+    def _on_command_int(self, msg: Any) -> None:
+        if not self._addressed(msg.target_system, msg.target_component):
+            return
+        # COMMAND_INT carries x/y as degE7 and z as float; only a few commands use them here.
+        self._command(msg, [msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z])
+
+    def _on_command_long(self, msg: Any) -> None:
+        if not self._addressed(msg.target_system, msg.target_component):
+            return
+        self._command(
+            msg, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        )
+
+    def _command(self, msg: Any, p: list[float]) -> None:
+        cmd = msg.command
+        try:
+            if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                result = self._cmd_arm(p)
+            elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+                result = self._cmd_takeoff(p)
+            elif cmd == mavlink.MAV_CMD_NAV_LAND:
+                result = self._cmd_mode_behaviour(Behaviour.LAND)
+            elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                result = self._cmd_mode_behaviour(Behaviour.RTL)
+            elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+                result = self._cmd_set_mode(p[0], p[1], p[2])
+            elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                result = self._cmd_message_interval(p[0], p[1])
+            elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+                result = self._cmd_request_message(p[0])
+            elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                result = self._cmd_request_message(float(MSG_IDS["AUTOPILOT_VERSION"]))
+            elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+                result = self._cmd_change_speed(p[1])
+            else:
+                result = UNSUPPORTED
+        except (ValueError, OverflowError):  # int() of absurd floats
+            result = DENIED
+        self._ack(msg, result)
+
+    def _cmd_arm(self, p: list[float]) -> int:
+        if not _finite(p[0], p[1]):
+            return DENIED
+        force = int(p[1]) == FORCE_MAGIC
+        if p[0] == 1.0:
+            if self.armed:
+                return ACCEPTED
+            if self.crashed or self.motor_failed:
+                self.statustext("Arming denied: vehicle damaged", mavlink.MAV_SEVERITY_CRITICAL)
+                return DENIED
+            if self.behaviour in (Behaviour.LAND, Behaviour.RTL) and not force:
+                self.statustext("Arming denied: mode not armable", mavlink.MAV_SEVERITY_WARNING)
+                return DENIED
+            if (
+                self.behaviour is Behaviour.SETPOINT
+                and self.profile.name == "px4"
+                and not self._stream_fresh()
+                and not force
+            ):
+                return DENIED
+            self.armed = True
+            self.armed_at_s = self.now_s
+            self.ground_since_s = self.now_s
+            self.fleet.motors_on[self.index] = True
+            if self.fleet.on_ground[self.index]:
+                # PX4 and ArduPilot set home where they arm.
+                self.home_world = self.position.copy()
+            self._set_behaviour(self.behaviour, self.custom_mode)
+            self.statustext("Armed")
+            return ACCEPTED
+        if p[0] == 0.0:
+            if not self.armed:
+                return ACCEPTED
+            if not self.fleet.on_ground[self.index] and not force:
+                self.statustext("Disarming denied: not landed", mavlink.MAV_SEVERITY_WARNING)
+                return DENIED
+            self.disarm("Disarmed")
+            return ACCEPTED
+        return DENIED
+
+    def disarm(self, reason: str) -> None:
+        self.armed = False
+        self.fleet.motors_on[self.index] = False
+        self.landed_state = LandedState.ON_GROUND if self.fleet.on_ground[self.index] else self.landed_state
+        if self.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
+            self._set_behaviour(Behaviour.HOLD if self.profile.name == "px4" else Behaviour.IDLE)
+        self.statustext(reason)
+
+    def _cmd_takeoff(self, p: list[float]) -> int:
+        if self.crashed or self.motor_failed:
+            return DENIED
+        if not self.armed:
+            return TEMPORARILY_REJECTED if self.profile.name == "px4" else FAILED
+        if self.profile.takeoff_requires_setpoint_mode and self.behaviour is not Behaviour.SETPOINT:
+            self.statustext("Takeoff requires GUIDED", mavlink.MAV_SEVERITY_WARNING)
+            return FAILED
+        if not self.fleet.on_ground[self.index]:
+            return DENIED if self.profile.name == "ardupilot" else ACCEPTED
+        alt = self.profile.takeoff_alt_above_home_m(p[6], self._home_alt_amsl_m(), self.fs.takeoff_alt_m)
+        if not (math.isfinite(alt) and 0.5 <= alt <= 1000.0):
+            return DENIED
+        self.takeoff_target_down = float(self.home_world[2] - alt)
+        self.landed_state = LandedState.TAKEOFF
+        self._set_behaviour(Behaviour.TAKEOFF)
+        if self.profile.name == "ardupilot":
+            self.custom_mode = self.profile.mode_of(Behaviour.SETPOINT)
+        self.statustext(f"Takeoff to {alt:.1f} m")
+        return ACCEPTED
+
+    def _home_alt_amsl_m(self) -> float:
+        _, _, alt = self.origins.geodetic(self.home_world)
+        return float(alt)
+
+    def _cmd_mode_behaviour(self, behaviour: Behaviour) -> int:
+        if self.crashed:
+            return DENIED
+        if behaviour in (Behaviour.LAND, Behaviour.RTL) and (
+            not self.armed or self.fleet.on_ground[self.index]
+        ):
+            # Already down: nothing to do, as PX4 accepts a land on the ground.
+            if behaviour is Behaviour.LAND:
+                self._set_behaviour(Behaviour.LAND)
+                return ACCEPTED
+            return DENIED
+        self._set_behaviour(behaviour)
+        if behaviour is Behaviour.LAND:
+            self.landed_state = LandedState.LANDING
+        return ACCEPTED
+
+    def _stream_fresh(self) -> bool:
+        return self.now_s - self.last_setpoint_s <= self.profile.setpoint_timeout_s
+
+    def _request_mode(self, custom_mode: int) -> int:
+        behaviour = self.profile.modes.get(custom_mode)
+        if behaviour is None:
+            return DENIED
+        if self.crashed:
+            return DENIED
+        if custom_mode == self.custom_mode:
+            return ACCEPTED
+        if behaviour is Behaviour.SETPOINT and self.profile.name == "px4":
+            streamed = self.now_s - self.stream_start_s
+            if not self._stream_fresh() or streamed < self.profile.offboard_stream_s:
+                self.statustext("Switching to Offboard denied: no setpoints", mavlink.MAV_SEVERITY_WARNING)
+                return TEMPORARILY_REJECTED
+        if behaviour is Behaviour.TAKEOFF:
+            if not self.armed:
+                return TEMPORARILY_REJECTED
+            self.takeoff_target_down = float(self.home_world[2] - self.fs.takeoff_alt_m)
+        if behaviour in (Behaviour.LAND, Behaviour.RTL) and not self.armed:
+            return DENIED
+        self._set_behaviour(behaviour, custom_mode)
+        if behaviour is Behaviour.SETPOINT:
+            self.setpoint_timed_out = False
+            if self._stream_fresh():
+                self._apply_setpoint()
+        if behaviour is Behaviour.LAND:
+            self.landed_state = LandedState.LANDING
+        return ACCEPTED
+
+    def _cmd_set_mode(self, base_mode: float, p2: float, p3: float) -> int:
+        if not _finite(base_mode) or not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return DENIED
+        mode = self.profile.decode_set_mode(p2, p3)
+        return DENIED if mode is None else self._request_mode(mode)
+
+    def _on_set_mode_msg(self, msg: Any) -> None:
+        # SET_MODE has no ack message of its own; the heartbeat shows the outcome.
+        if msg.target_system != self.system_id:
+            return
+        if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self._request_mode(int(msg.custom_mode))
+
+    def _cmd_message_interval(self, msgid: float, interval_us: float) -> int:
+        if not _finite(msgid, interval_us):
+            return DENIED
+        k = STREAM_INDEX.get(int(msgid))
+        if k is None:
+            return UNSUPPORTED
+        if interval_us == -1:
+            self.rates_hz[k] = 0.0
+        elif interval_us == 0:
+            self.rates_hz[k] = default_rates_hz(self.config)[k]
+        elif interval_us > 0:
+            # Faster than the sim step is pointless; cap there.
+            self.rates_hz[k] = min(1e6 / interval_us, self.config.sim_rate_hz)
+        else:
+            return DENIED
+        self.next_due_s[k] = self.now_s
+        return ACCEPTED
+
+    def _cmd_request_message(self, msgid: float) -> int:
+        if not _finite(msgid) or int(msgid) not in NAMES_BY_ID:
+            return UNSUPPORTED
+        self.requested_once.append(int(msgid))
+        return ACCEPTED
+
+    def _cmd_change_speed(self, speed: float) -> int:
+        if not _finite(speed) or not 0 < speed <= self.config.max_speed_m_s:
+            return DENIED
+        self.cruise_speed_m_s = float(speed)
+        self.fleet.horizontal_limit_m_s[self.index] = self.cruise_speed_m_s
+        return ACCEPTED
+
+    # ------------------------------------------------------------------ setpoints
+    def _on_setpoint_local(self, msg: Any) -> None:
+        if msg.target_system != self.system_id:
+            return  # addressed to someone else (or broadcast, which PX4 ignores for setpoints)
+        pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        frame = msg.coordinate_frame
+        i = self.index
+        yaw = float(self.fleet.yaw_rad[i])
+        c, s = math.cos(yaw), math.sin(yaw)
+        body = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        if frame == mavlink.MAV_FRAME_LOCAL_NED:
+            world_pos = self.origins.world_from_local(i, pos)
+            world_vel = self.origins.world_velocity_from_local(i, vel)
+        elif frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
+            world_pos = self.position + pos
+            world_vel = self.origins.world_velocity_from_local(i, vel)
+        elif frame == mavlink.MAV_FRAME_BODY_NED:
+            world_pos = self.origins.world_from_local(i, pos)
+            world_vel = body @ vel
+        elif frame == mavlink.MAV_FRAME_BODY_OFFSET_NED:
+            world_pos = self.position + body @ pos
+            world_vel = body @ vel
+        else:
+            self.rejected_setpoints += 1
+            return
+        self._take_setpoint(msg.type_mask, pos, vel, world_pos, world_vel, msg.yaw)
+
+    def _on_setpoint_global(self, msg: Any) -> None:
+        if msg.target_system != self.system_id:
+            return
+        lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt)
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        frame = msg.coordinate_frame
+        if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+            alt_amsl = alt
+        elif frame in (
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+            mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+        ):
+            alt_amsl = alt + self._home_alt_amsl_m()
+        else:
+            self.rejected_setpoints += 1
+            return
+        pos_ok = _finite(alt) and -90 <= lat <= 90 and -180 <= lon <= 180
+        world_pos = self.origins.world_from_geodetic(lat, lon, alt_amsl) if pos_ok else np.full(3, np.nan)
+        self._take_setpoint(msg.type_mask, world_pos, vel, world_pos, vel, msg.yaw)
+
+    def _take_setpoint(
+        self,
+        type_mask: int,
+        raw_pos: FloatArray,
+        raw_vel: FloatArray,
+        world_pos: FloatArray,
+        world_vel: FloatArray,
+        yaw: float,
+    ) -> None:
+        use_pos = np.array([not type_mask & (1 << k) for k in range(3)])
+        use_vel = np.array([not type_mask & (1 << (3 + k)) for k in range(3)])
+        if not (use_pos.any() or use_vel.any()):
+            self.rejected_setpoints += 1
+            return
+        # Reject NaN/inf or absurd values in any field that is used.
+        if use_vel.any() and (
+            not np.all(np.isfinite(raw_vel[use_vel])) or np.any(np.abs(raw_vel[use_vel]) > MAX_SPEED_M_S)
+        ):
+            self.rejected_setpoints += 1
+            return
+        if use_pos.any() and (
+            not np.all(np.isfinite(raw_pos[use_pos]))
+            or not np.all(np.isfinite(world_pos))
+            or np.any(np.abs(world_pos - self.position) > MAX_RANGE_M)
+        ):
+            self.rejected_setpoints += 1
+            return
+        use_yaw = not type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        if use_yaw and not (math.isfinite(yaw) and abs(yaw) <= 4 * math.pi):
+            self.rejected_setpoints += 1
+            return
+        if self.now_s - self.last_setpoint_s > self.profile.setpoint_timeout_s:
+            self.stream_start_s = self.now_s
+        self.last_setpoint_s = self.now_s
+        self.sp_use_pos = use_pos
+        self.sp_use_vel = use_vel
+        self.sp_pos = np.where(use_pos, world_pos, 0.0)
+        self.sp_vel = np.where(use_vel, world_vel, 0.0)
+        self.sp_yaw = float(yaw) if use_yaw else None
+        self.setpoint_is_velocity = bool(use_vel.any() and not use_pos.any())
+        if self.behaviour is Behaviour.SETPOINT:
+            self.setpoint_timed_out = False
+            self._apply_setpoint()
+
+    def _apply_setpoint(self) -> None:
+        if not self.armed:
+            return
+        if self.profile.name == "ardupilot" and self.landed_state == LandedState.ON_GROUND:
+            return  # GUIDED ignores setpoints until it has taken off
+        i = self.index
+        f = self.fleet
+        neither = ~self.sp_use_pos & ~self.sp_use_vel
+        # Axes with neither a position nor a velocity hold where they are.
+        f.target_ned_m[i] = np.where(self.sp_use_pos, self.sp_pos, self.position)
+        f.target_mask[i] = (self.sp_use_pos | neither).astype(np.float64)
+        f.velocity_ff_ned_m_s[i] = self.sp_vel
+        # Setpoints may ask for more than the cruise speed, up to the airframe limit.
+        f.horizontal_limit_m_s[i] = self.config.max_speed_m_s
+        f.vertical_limit_m_s[i] = self.config.max_speed_m_s
+        if self.sp_yaw is not None:
+            f.yaw_rad[i] = self.sp_yaw
+
+    # ------------------------------------------------------------------ time
+    def tick(self, now_s: float) -> None:
+        """Timeouts and automatic transitions; called every sim step."""
+        self.now_s = now_s
+        i = self.index
+        f = self.fleet
+        if f.crashed[i]:
+            if not self.crash_reported:
+                self.crash_reported = True
+                self.armed = False
+                f.motors_on[i] = False
+                self.landed_state = LandedState.ON_GROUND
+                self.statustext("Crashed: vehicle down", mavlink.MAV_SEVERITY_EMERGENCY)
+            return
+        on_ground = bool(f.on_ground[i])
+        if not self.armed:
+            self.landed_state = LandedState.ON_GROUND if on_ground else LandedState.IN_AIR
+            return
+        b = self.behaviour
+        if b is Behaviour.TAKEOFF:
+            if self.position[2] <= self.takeoff_target_down + 0.2:
+                self.landed_state = LandedState.IN_AIR
+                self.statustext("Takeoff complete")
+                self._set_behaviour(self.profile.behaviour_after_takeoff)
+            else:
+                self.landed_state = LandedState.TAKEOFF
+            return
+        if b is Behaviour.RTL and self.rtl_phase < 2:
+            self._rtl_step()
+        if b is Behaviour.LAND or (b is Behaviour.RTL and self.rtl_phase == 2):
+            self.landed_state = LandedState.LANDING
+            if on_ground:
+                self.statustext("Landing complete")
+                self.disarm("Disarmed after landing")
+            return
+        if on_ground and f.velocity_ned_m_s[i, 2] >= -0.1:
+            if self.landed_state != LandedState.ON_GROUND:
+                self.ground_since_s = now_s
+            self.landed_state = LandedState.ON_GROUND
+            if now_s - self.ground_since_s >= self.fs.disarm_preflight_s:
+                self.disarm("Disarmed: no takeoff")
+                return
+        else:
+            self.landed_state = LandedState.IN_AIR
+        if b is Behaviour.SETPOINT and not self._stream_fresh() and not self.setpoint_timed_out:
+            self._setpoint_loss()
+        self._check_fence()
+
+    def _setpoint_loss(self) -> None:
+        self.setpoint_timed_out = True
+        if self.profile.setpoint_loss_leaves_mode:
+            if self.last_setpoint_s == -math.inf and self.landed_state == LandedState.ON_GROUND:
+                return
+            self.statustext("Failsafe: offboard setpoints lost", mavlink.MAV_SEVERITY_WARNING)
+            self._failsafe(self.profile.loss_action)
+        elif self.setpoint_is_velocity:
+            # ArduPilot GUIDED: velocity commands expire, the vehicle stops and stays GUIDED.
+            self.statustext("Guided velocity timeout: stopping", mavlink.MAV_SEVERITY_WARNING)
+            self.fleet.hold_here(self.index)
+
+    def _failsafe(self, action: Behaviour) -> None:
+        if action is Behaviour.LAND:
+            self._set_behaviour(Behaviour.LAND)
+            self.landed_state = LandedState.LANDING
+        else:
+            self._set_behaviour(action)
+
+    def _check_fence(self) -> None:
+        radius = self.fs.geofence_radius_m
+        max_alt = self.fs.geofence_max_alt_m
+        if radius is None and max_alt is None:
+            return
+        d = self.position - self.home_world
+        outside = (radius is not None and math.hypot(d[0], d[1]) > radius) or (
+            max_alt is not None and -d[2] > max_alt
+        )
+        if outside and not self.fence_breached:
+            self.fence_breached = True
+            self.statustext("Geofence breached", mavlink.MAV_SEVERITY_CRITICAL)
+            action = {"hold": Behaviour.HOLD, "land": Behaviour.LAND, "rtl": Behaviour.RTL}[
+                self.fs.geofence_action
+            ]
+            self._failsafe(action)
+        elif not outside:
+            self.fence_breached = False
+
+    # ------------------------------------------------------------------ faults
+    def fail_motors(self) -> None:
+        self.motor_failed = True
+        self.fleet.motors_on[self.index] = False
+        self.statustext("Motor failure", mavlink.MAV_SEVERITY_EMERGENCY)

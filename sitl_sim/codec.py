@@ -1,0 +1,169 @@
+"""MAVLink 2 wire format for the SITL: framing, sequence numbers, signing, decoding.
+
+Owns the bytes. Outgoing frames are built here (header, payload with trailing
+zeros stripped, CRC with CRC_EXTRA, optional signature) because pymavlink's
+generic ``pack`` costs several times more per message and a 250-vehicle fleet
+sends tens of thousands of messages a second; the hot telemetry messages have
+dedicated packers. Incoming bytes are decoded by pymavlink's parser, which also
+checks CRCs and signatures. No sockets here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import time
+from collections.abc import Iterable
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+try:  # pymavlink uses the same C CRC when available
+    import fastcrc
+
+    _mcrf4xx = fastcrc.crc16.mcrf4xx
+except ImportError:  # pragma: no cover - fallback for machines without fastcrc
+    _mcrf4xx = None  # type: ignore[assignment]
+
+__all__ = ["Decoder", "Encoder", "mavlink", "payload_of", "signing_timestamp"]
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIGNED = 0x01
+# MAVLink signing timestamps count 10 microsecond units since 2015-01-01 00:00 UTC.
+_EPOCH_2015 = 1420070400.0
+
+_LOCAL_POSITION_NED = struct.Struct("<Iffffff")
+_GLOBAL_POSITION_INT = struct.Struct("<IiiiihhhH")
+
+
+def signing_timestamp(now_unix_s: float | None = None) -> int:
+    t = time.time() if now_unix_s is None else now_unix_s
+    return int((t - _EPOCH_2015) * 100_000)
+
+
+def _crc16(data: bytes, crc_extra: int) -> int:
+    if _mcrf4xx is not None:
+        crc: int = _mcrf4xx(data + bytes((crc_extra,)), 0xFFFF)
+        return crc
+    x = mavlink.x25crc(data)
+    x.accumulate(bytes((crc_extra,)))
+    return int(x.crc)
+
+
+def payload_of(msg: Any) -> bytes:
+    """The full (untruncated) payload of a pymavlink message object, in wire order."""
+    values: list[Any] = []
+    for name in msg.ordered_fieldnames:
+        v = getattr(msg, name)
+        if isinstance(v, str):
+            values.append(v.encode("utf-8"))
+        elif isinstance(v, list | tuple):
+            values.extend(v)
+        else:
+            values.append(v)
+    packed: bytes = msg.unpacker.pack(*values)
+    return packed
+
+
+class Encoder:
+    """Frames messages from one system/component; owns its sequence number and signing state."""
+
+    def __init__(
+        self, system_id: int, component_id: int = 1, signing_key: bytes | None = None, link_id: int = 0
+    ) -> None:
+        self.system_id = system_id
+        self.component_id = component_id
+        self.signing_key = signing_key
+        self.link_id = link_id
+        self.seq = 0
+        self._last_timestamp = 0
+
+    def frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        n = len(payload)
+        # MAVLink 2 strips trailing zero bytes (keeping at least one).
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        body = payload[:n]
+        incompat = _SIGNED if self.signing_key is not None else 0
+        header = _HEADER.pack(
+            0xFD, n, incompat, 0, self.seq, self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16
+        )
+        self.seq = (self.seq + 1) & 0xFF
+        framed = header + body
+        framed += _CRC.pack(_crc16(framed[1:], crc_extra))
+        if self.signing_key is None:
+            return framed
+        # Timestamps must strictly increase on a stream, even within one 10 us tick.
+        ts = max(signing_timestamp(), self._last_timestamp + 1)
+        self._last_timestamp = ts
+        tail = bytes((self.link_id,)) + ts.to_bytes(6, "little")
+        sig = hashlib.sha256(self.signing_key + framed + tail).digest()[:6]
+        return framed + tail + sig
+
+    def encode(self, msg: Any) -> bytes:
+        """Frame any pymavlink message object (not the hot path)."""
+        # type(msg).id: some messages (BATTERY_STATUS, STATUSTEXT) have a field called "id".
+        return self.frame(type(msg).id, msg.crc_extra, payload_of(msg))
+
+    def local_position_ned(
+        self, time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float
+    ) -> bytes:
+        return self.frame(32, 185, _LOCAL_POSITION_NED.pack(time_boot_ms, x, y, z, vx, vy, vz))
+
+    def global_position_int(
+        self,
+        time_boot_ms: int,
+        lat_e7: int,
+        lon_e7: int,
+        alt_mm: int,
+        relative_alt_mm: int,
+        vx_cm_s: int,
+        vy_cm_s: int,
+        vz_cm_s: int,
+        hdg_cdeg: int,
+    ) -> bytes:
+        return self.frame(
+            33,
+            104,
+            _GLOBAL_POSITION_INT.pack(
+                time_boot_ms, lat_e7, lon_e7, alt_mm, relative_alt_mm, vx_cm_s, vy_cm_s, vz_cm_s, hdg_cdeg
+            ),
+        )
+
+
+class Decoder:
+    """Decodes datagrams into pymavlink messages; bad data is dropped, never raised.
+
+    With a signing key, unsigned or wrongly signed frames are rejected (counted in
+    ``rejected``), as PX4 and ArduPilot do once signing is set up.
+    """
+
+    def __init__(self, signing_key: bytes | None = None) -> None:
+        self._mav = mavlink.MAVLink(None, srcSystem=0, srcComponent=0)
+        self._mav.robust_parsing = True
+        if signing_key is not None:
+            self._mav.signing.secret_key = signing_key
+            self._mav.signing.sign_outgoing = False
+            self._mav.signing.timestamp = signing_timestamp()
+        self.rejected = 0
+        self.decoded = 0
+
+    def decode(self, datagram: bytes) -> list[Any]:
+        out: list[Any] = []
+        try:
+            msgs: Iterable[Any] | None = self._mav.parse_buffer(datagram)
+        except Exception:  # pymavlink raises assorted errors on hostile input
+            msgs = None
+        finally:
+            # A datagram is self-contained: a truncated frame must not swallow the next one.
+            self._mav.buf = bytearray()
+            self._mav.buf_index = 0
+            self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        for m in msgs or ():
+            if m.get_type() == "BAD_DATA":
+                self.rejected += 1
+                continue
+            self.decoded += 1
+            out.append(m)
+        return out
