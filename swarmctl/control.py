@@ -1,0 +1,384 @@
+"""The control loop: telemetry in the shared swarm frame -> flocking law -> velocity setpoints.
+
+Owns, per tick at the mission rate (absolute deadlines, so no drift): the shared
+frame (GLOBAL_POSITION_INT -> NED about the mission origin, so differing EKF
+origins do not matter), the obstacle set (known shapes + OBSTACLE_DISTANCE
+returns + the last positions of stale vehicles), the horizontal flocking law,
+the vertical altitude hold, geofence clamping, waypoint progress and the tick
+timing figures. Mode commands it needs (hold a stale vehicle, act on a fence
+breach) are handed to ``on_failsafe`` so the flight layer issues them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from swarmctl.flocking import FlockOutput, compute
+from swarmctl.frames import GeoPoint, ned_from_geodetic
+from swarmctl.link.autopilots import AutopilotProfile
+from swarmctl.link.clock import Clock
+from swarmctl.link.network import Network
+from swarmctl.link.vehicle import VehicleState
+from swarmctl.mission import Mission, VehicleSpec
+from swarmctl.obstacles import Polygon
+
+__all__ = [
+    "ControlLoop",
+    "FlockVehicle",
+    "TickRecord",
+    "TickTiming",
+    "local_from_shared",
+    "shared_positions",
+]
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+Status = Literal["waiting", "streaming", "flocking", "stale", "fenced", "failed", "done"]
+
+# Look this far ahead when clamping velocity at the geofence.
+_FENCE_LOOKAHEAD_S = 1.0
+# Sensed obstacle returns older than this are forgotten.
+_SENSED_MAX_AGE_S = 1.0
+
+
+@dataclass
+class FlockVehicle:
+    """The controller's view of one mission vehicle."""
+
+    spec: VehicleSpec
+    profile: AutopilotProfile
+    state: VehicleState
+    status: Status = "waiting"
+    phase: str = "connect"
+    altitude_m: float = 10.0  # target, above the mission origin
+    last_position_ned_m: FloatArray | None = None
+    neighbour_count: int = 0
+    arrived: bool = False
+    lost: bool = False
+    setpoints_sent: int = 0
+    reason: str = ""
+
+    @property
+    def streaming(self) -> bool:
+        return self.status in ("streaming", "flocking")
+
+
+def shared_positions(
+    states: Sequence[VehicleState], origin: GeoPoint
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """(N,3) NED positions about ``origin``, (N,3) NED velocities, (N,) bool have-fix."""
+    n = len(states)
+    lat = np.full(n, origin.lat_deg)
+    lon = np.full(n, origin.lon_deg)
+    alt = np.full(n, origin.alt_m)
+    vel = np.zeros((n, 3))
+    have = np.zeros(n, dtype=bool)
+    for i, s in enumerate(states):
+        gp = s.global_position
+        if gp is not None:
+            lat[i], lon[i], alt[i] = gp.lat_deg, gp.lon_deg, gp.alt_amsl_m
+            vel[i] = gp.velocity_ned_m_s
+            have[i] = True
+    return ned_from_geodetic(lat, lon, alt, origin), vel, have
+
+
+def local_from_shared(state: VehicleState, shared_ned_m: FloatArray, origin: GeoPoint) -> FloatArray:
+    """A shared-frame NED point in the vehicle's OWN local frame (about its EKF origin).
+
+    The EKF origin's place in the shared frame is the vehicle's shared position minus
+    its LOCAL_POSITION_NED (both NED, rotation-free at swarm scale); GPS_GLOBAL_ORIGIN
+    is used instead when the vehicle sent it.
+    """
+    if state.ekf_origin is not None:
+        lat, lon, alt = state.ekf_origin
+        offset = ned_from_geodetic(lat, lon, alt, origin)
+    else:
+        gp = state.global_position
+        if gp is None or state.local_position_ned_m is None:
+            raise ValueError(f"vehicle {state.system_id}: no position to relate the frames")
+        here = ned_from_geodetic(gp.lat_deg, gp.lon_deg, gp.alt_amsl_m, origin)
+        offset = here - np.asarray(state.local_position_ned_m)
+    out: FloatArray = np.asarray(shared_ned_m, dtype=np.float64) - offset
+    return out
+
+
+@dataclass
+class TickTiming:
+    """Per-tick timing, controller clock: start lateness (jitter), period, compute time."""
+
+    jitter_s: list[float] = field(default_factory=list)
+    period_s: list[float] = field(default_factory=list)
+    compute_s: list[float] = field(default_factory=list)
+    overruns: int = 0
+
+    def summary(self) -> dict[str, float]:
+        def pct(xs: list[float], q: float) -> float:
+            return float(np.percentile(xs, q)) if xs else float("nan")
+
+        return {
+            "ticks": float(len(self.jitter_s)),
+            "period_mean_s": float(np.mean(self.period_s)) if self.period_s else float("nan"),
+            "jitter_p50_s": pct(self.jitter_s, 50),
+            "jitter_p99_s": pct(self.jitter_s, 99),
+            "jitter_max_s": max(self.jitter_s, default=float("nan")),
+            "compute_p50_s": pct(self.compute_s, 50),
+            "compute_p99_s": pct(self.compute_s, 99),
+            "overruns": float(self.overruns),
+        }
+
+
+@dataclass
+class TickRecord:
+    """What one tick saw and decided; the flight recorder's per-tick row."""
+
+    time_s: float
+    position_ned_m: FloatArray  # (N, 3) shared frame
+    velocity_ned_m_s: FloatArray  # (N, 3)
+    command_ned_m_s: FloatArray  # (N, 3)
+    active: NDArray[np.bool_]  # (N,) flocking this tick
+    output: FlockOutput | None
+    target_ne_m: FloatArray | None
+    waypoint_index: int
+
+
+FailsafeHandler = Callable[[FlockVehicle, str, str], None]  # vehicle, action, reason
+
+
+class ControlLoop:
+    """Runs ticks at ``mission.control_rate_hz``; ``flocking`` switches hold -> flock."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        network: Network,
+        vehicles: Sequence[FlockVehicle],
+        clock: Clock,
+        *,
+        on_failsafe: FailsafeHandler | None = None,
+    ) -> None:
+        self.mission = mission
+        self.network = network
+        self.vehicles = list(vehicles)
+        self.clock = clock
+        self.on_failsafe = on_failsafe
+        self.period_s = 1.0 / mission.control_rate_hz
+        self.flocking = False
+        self.waypoint_index = 0
+        self.done = False
+        self.timing = TickTiming()
+        self.tick_hooks: list[Callable[[TickRecord], None]] = []
+        self.last_record: TickRecord | None = None
+        self.min_separation_m = math.inf
+        self.compactness_sum_m = 0.0
+        self.compactness_ticks = 0
+        self.compactness_m = 0.0
+        spacing = mission.flocking.obstacle_spacing_m
+        pts = [s.boundary_points(spacing) for s in mission.obstacles]
+        self.known_obstacles_ne_m: FloatArray = np.concatenate(pts, axis=0) if pts else np.zeros((0, 2))
+        fence = mission.geofence
+        self._fence = (
+            Polygon(np.asarray(fence.polygon_ne_m, dtype=np.float64))
+            if fence is not None and fence.polygon_ne_m
+            else None
+        )
+        self._start: float | None = None
+
+    # ------------------------------------------------------------ the loop
+
+    async def run(self, should_stop: Callable[[], bool]) -> None:
+        """Tick until ``should_stop()``; deadlines are absolute so the rate never drifts."""
+        start = self.clock.now()
+        self._start = start
+        k = 0
+        previous: float | None = None
+        while not should_stop():
+            deadline = start + k * self.period_s
+            await self.clock.sleep_until(deadline)
+            now = self.clock.now()
+            late = now - deadline
+            if late > self.period_s:
+                # Missed whole periods (a stalled loop): skip them rather than burst.
+                skipped = int(late // self.period_s)
+                self.timing.overruns += skipped
+                k += skipped
+            self.timing.jitter_s.append(max(0.0, late))
+            if previous is not None:
+                self.timing.period_s.append(now - previous)
+            previous = now
+            t0 = time.perf_counter()
+            self.tick(now)
+            # perf_counter is wall time: convert to controller seconds for one unit throughout.
+            self.timing.compute_s.append((time.perf_counter() - t0) / self.clock.wall_s(1.0))
+            k += 1
+
+    # ------------------------------------------------------------ one tick
+
+    def tick(self, now: float) -> TickRecord:
+        fs = self.mission.failsafe
+        states = [fv.state for fv in self.vehicles]
+        pos, vel, have = shared_positions(states, self.mission.origin)
+        n = len(self.vehicles)
+        stale_points: list[FloatArray] = []
+        for i, fv in enumerate(self.vehicles):
+            if have[i]:
+                fv.last_position_ned_m = pos[i]
+            if (
+                not fv.lost
+                and fv.state.last_heartbeat is not None
+                and fv.state.heartbeat_age_s(now) > fs.lost_after_s
+            ):
+                fv.lost = True
+                self.network.report(f"{fv.spec.id}: lost (no heartbeat for {fs.lost_after_s:g} s)")
+            age = fv.state.position_age_s(now)
+            if fv.status == "flocking" and have[i] and not fv.state.armed and age < fs.stale_after_s:
+                fv.status = "failed"
+                fv.reason = "disarmed in flight (crash or autopilot failsafe)"
+                self.network.report(f"{fv.spec.id}: {fv.reason}")
+            if fv.status == "flocking" and (age > fs.stale_after_s or not have[i]):
+                fv.status = "stale"
+                fv.reason = f"telemetry {age:.1f} s old"
+                self._failsafe(fv, fs.stale_action, fv.reason)
+            if fv.status == "stale" and fv.last_position_ned_m is not None:
+                stale_points.append(fv.last_position_ned_m[:2])
+        active = np.array([fv.status == "flocking" for fv in self.vehicles], dtype=bool)
+        streaming = np.array([fv.streaming for fv in self.vehicles], dtype=bool)
+
+        command = np.zeros((n, 3))
+        out: FlockOutput | None = None
+        target = self._target()
+        if self.flocking and active.any():
+            obstacles = self._obstacles(pos, active, now, stale_points)
+            out = compute(
+                pos[:, :2], vel[:, :2], obstacles, target,
+                self.mission.flocking.params, self.mission.flocking.scheme, active,
+            )  # fmt: skip
+            command[:, :2] = out.velocity
+            for i, fv in enumerate(self.vehicles):
+                fv.neighbour_count = int(out.neighbour_count[i])
+        command[:, 2] = self._vertical(pos)
+        self._fence_clamp(pos, command, active)
+
+        for i, fv in enumerate(self.vehicles):
+            if streaming[i] and self.network.send_velocity_ned(fv.state.system_id, command[i]):
+                fv.setpoints_sent += 1
+
+        if self.flocking and active.any():
+            self._progress(pos, active)
+            self._metrics(pos, active)
+        record = TickRecord(now, pos, vel, command, active, out, target, self.waypoint_index)
+        self.last_record = record
+        for hook in self.tick_hooks:
+            hook(record)
+        return record
+
+    # ------------------------------------------------------------ parts
+
+    def _failsafe(self, fv: FlockVehicle, action: str, reason: str) -> None:
+        log.warning("%s: %s -> %s", fv.spec.id, reason, action)
+        self.network.report(f"{fv.spec.id}: {reason}; commanded {action}")
+        if self.on_failsafe is not None:
+            self.on_failsafe(fv, action, reason)
+
+    def _target(self) -> FloatArray | None:
+        wps = self.mission.waypoints
+        if not wps:
+            return None
+        wp = wps[min(self.waypoint_index, len(wps) - 1)]
+        return np.array([wp.north_m, wp.east_m])
+
+    def _obstacles(
+        self, pos: FloatArray, active: NDArray[np.bool_], now: float, stale: list[FloatArray]
+    ) -> FloatArray:
+        parts = [self.known_obstacles_ne_m]
+        if stale:
+            parts.append(np.stack(stale))
+        if self.mission.flocking.sensed_obstacles:
+            for i, fv in enumerate(self.vehicles):
+                s = fv.state.sensed
+                if not active[i] or s is None or now - s.time > _SENSED_MAX_AGE_S:
+                    continue
+                if s.distance_m.size:
+                    pts = pos[i, :2] + s.distance_m[:, None] * np.stack(
+                        [np.cos(s.bearing_ned_rad), np.sin(s.bearing_ned_rad)], axis=-1
+                    )
+                    parts.append(pts)
+        return np.concatenate(parts, axis=0)
+
+    def _vertical(self, pos: FloatArray) -> FloatArray:
+        """Down velocity holding each vehicle's altitude layer (ceiling and floor applied)."""
+        spec = self.mission.flocking
+        target_alt = np.array([fv.altitude_m for fv in self.vehicles])
+        fence = self.mission.geofence
+        if fence is not None and fence.ceiling_m is not None:
+            target_alt = np.minimum(target_alt, fence.ceiling_m)
+        if fence is not None and fence.floor_m is not None:
+            target_alt = np.maximum(target_alt, fence.floor_m)
+        climb = np.clip(spec.altitude_gain_1_s * (target_alt + pos[:, 2]), -spec.max_climb_m_s,
+                        spec.max_climb_m_s)  # fmt: skip
+        down: FloatArray = -climb
+        return down
+
+    def _fence_clamp(self, pos: FloatArray, command: FloatArray, active: NDArray[np.bool_]) -> None:
+        fence = self.mission.geofence
+        if fence is None:
+            return
+        for i, fv in enumerate(self.vehicles):
+            if not active[i]:
+                continue
+            alt = -pos[i, 2]
+            outside = self._fence is not None and float(self._fence.distance(pos[i, :2])) > 0.0
+            above = fence.ceiling_m is not None and alt > fence.ceiling_m + 1.0
+            if outside or above:
+                fv.status = "fenced"
+                fv.reason = "outside the geofence" if outside else "above the fence ceiling"
+                command[i] = 0.0
+                self._failsafe(fv, fence.action, fv.reason)
+                continue
+            if self._fence is not None:
+                ahead = pos[i, :2] + command[i, :2] * _FENCE_LOOKAHEAD_S
+                if float(self._fence.distance(ahead)) > 0.0:
+                    command[i, :2] = 0.0  # stop at the fence rather than cross it
+
+    def _progress(self, pos: FloatArray, active: NDArray[np.bool_]) -> None:
+        wps = self.mission.waypoints
+        if self.done or not wps:
+            return
+        centre = pos[active, :2].mean(axis=0)
+        wp = wps[self.waypoint_index]
+        if math.hypot(centre[0] - wp.north_m, centre[1] - wp.east_m) <= wp.arrival_radius_m:
+            log.info("flock centre reached waypoint %d (%s)", self.waypoint_index, wp.name)
+            if self.waypoint_index + 1 < len(wps):
+                self.waypoint_index += 1
+            else:
+                self.done = True
+                for i, fv in enumerate(self.vehicles):
+                    if active[i]:
+                        fv.arrived = True
+
+    def _metrics(self, pos: FloatArray, active: NDArray[np.bool_]) -> None:
+        p = pos[active]
+        if len(p) < 2:
+            return
+        from scipy.spatial.distance import pdist
+
+        d = pdist(p)
+        self.min_separation_m = min(self.min_separation_m, float(d.min()))
+        self.compactness_m = float(d.mean())
+        self.compactness_sum_m += self.compactness_m
+        self.compactness_ticks += 1
+
+    @property
+    def mean_compactness_m(self) -> float:
+        return self.compactness_sum_m / self.compactness_ticks if self.compactness_ticks else 0.0
+
+    def elapsed_s(self) -> float:
+        return 0.0 if self._start is None else self.clock.now() - self._start
