@@ -28,10 +28,9 @@ def _mission(ports: list[int], autopilot: str = "px4", **extra: Any):
         "origin": {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0},
         "altitude_m": 3.0,
         "vehicles": [
-            {"id": f"v{i + 1}", "url": f"udpin://127.0.0.1:{p}", "system_id": i + 1,
-             "autopilot": autopilot}
+            {"id": f"v{i + 1}", "url": f"udpin://127.0.0.1:{p}", "system_id": i + 1, "autopilot": autopilot}
             for i, p in enumerate(ports)
-        ],  # fmt: skip
+        ],
         "waypoints": [{"north_m": 8.0, "east_m": 0.0, "arrival_radius_m": 3.0}],
         "flocking": {
             "scheme": "adaptive",
@@ -77,10 +76,10 @@ async def test_offboard_denied_once_then_accepted_and_the_flight_completes():
     report, fakes, _ = await _fly(mission, [{"deny_mode_changes": 1}, {}], ports)
     assert report.completed, report.stop_reason
     v1 = report.vehicles[0]
-    mode = [p for p in v1.phases if p.phase == "mode"][0]
+    mode = next(p for p in v1.phases if p.phase == "mode")
     assert mode.ok and mode.attempts == 2
     assert "TEMPORARILY_REJECTED" in mode.detail
-    other = [p for p in report.vehicles[1].phases if p.phase == "mode"][0]
+    other = next(p for p in report.vehicles[1].phases if p.phase == "mode")
     assert other.ok and other.attempts == 1
     # OFFBOARD was asked for with PX4's numbers; then AUTO.LAND at the end.
     assert fakes[0].mode_requests[0] == (129.0, 6.0, 0.0)
@@ -106,7 +105,7 @@ async def test_ardupilot_enters_guided_before_arming_and_takes_off_relative():
     assert [p.phase for p in report.vehicles[0].phases][:5] == [
         "connect", "preflight", "mode", "arm", "takeoff",
     ]  # fmt: skip
-    takeoff = [m for m in fakes[0].commands if m.command == 22][0]
+    takeoff = next(m for m in fakes[0].commands if m.command == 22)
     assert takeoff.param7 == 3.0  # relative to home for ArduPilot
     assert fakes[0].mode_requests[0] == (1.0, 4.0, 0.0)  # GUIDED while disarmed
     assert fakes[0].mode_requests[-1][1] == 9.0  # LAND
