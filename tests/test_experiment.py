@@ -55,7 +55,9 @@ def test_mean_pairwise_distance_by_hand() -> None:
     assert mean_pairwise_distance(pos, np.array([True, False, False, False])) == 0.0
 
 
-def _hand_episode(starts: np.ndarray, target: np.ndarray, radius: float, updates: int) -> tuple[float, int, int]:
+def _hand_episode(
+    starts: np.ndarray, target: np.ndarray, radius: float, updates: int
+) -> tuple[float, int, int]:
     """Straight flight at 1 unit per update; arrival removes; mean of per-frame pair distances."""
     pos = [np.array(p, dtype=float) for p in starts]
     flying = [True] * len(pos)

@@ -13,10 +13,12 @@ from swarmctl.errors import UserError
 from swarmctl.experiment.results import load_results
 from swarmctl.trace import Trace
 
-BLIND = (
-    "flocking.perception_radius=0.02 flocking.separation_range=0.02 flocking.avoidance_range=0.02 "
-    "flocking.d_min=0.01"
-).split()
+BLIND = [
+    "flocking.perception_radius=0.02",
+    "flocking.separation_range=0.02",
+    "flocking.avoidance_range=0.02",
+    "flocking.d_min=0.01",
+]
 
 
 def _blind_args() -> list[str]:
