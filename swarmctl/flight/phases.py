@@ -225,7 +225,8 @@ class Flight:
             await self._phase(fv, "arm", self._arm)
             await self._phase(fv, "takeoff", self._takeoff)
             fv.status = "streaming"
-            await self.clock.sleep(fv.profile.prestream_s)
+            # A margin over the autopilot's minimum: the stream starts at the next tick.
+            await self.clock.sleep(fv.profile.prestream_s * 1.2 + 2 * self.loop.period_s)
             if not fv.profile.flock_mode_before_arm:
                 await self._phase(fv, "mode", lambda f, lim: self._set_mode(f, "flock", lim))
             fv.status = "flocking"

@@ -1,0 +1,81 @@
+"""Fly a mission file against the in-process SITL over real loopback UDP, on free ports.
+
+The mission file is read as YAML, its vehicle ports are moved to free ones, and
+the SITL config comes from ``swarmctl.flight.sitl.sitl_config`` exactly as
+``swarmctl fly --sitl`` builds it. The controller's clock runs at the SITL's
+speed-up so the flight takes a fraction of real time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import re
+import socket
+from pathlib import Path
+from typing import Any
+
+from sitl_sim.config import config_from_dict
+from sitl_sim.simulator import Simulator
+from swarmctl.flight import Flight, FlightReport
+from swarmctl.flight.sitl import sitl_config
+from swarmctl.link.clock import ScaledClock
+from swarmctl.link.network import Network
+from swarmctl.mission import Mission, parse_mission, read_yaml
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port_block(n: int) -> int:
+    """A base port with ``n`` consecutive free UDP ports after it."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - n)
+        if all(_bindable(base + i) for i in range(n)):
+            return base
+    raise RuntimeError("no free port block")
+
+
+def load_on_free_ports(name: str, **overrides: Any) -> Mission:
+    path = MISSIONS / name
+    doc = read_yaml(path)
+    n = 0
+    for entry in doc["vehicles"]:
+        n += int(entry.get("count", 1))
+    base = free_port_block(max(n, 1))
+    shared: dict[str, int] = {}
+    k = 0
+    for entry in doc["vehicles"]:
+        if "port" in entry:
+            entry["port"] = base + k
+        elif "url" in entry:
+            old = re.search(r":(\d+)$", entry["url"])
+            assert old is not None
+            new = shared.setdefault(entry["url"], base + k)
+            entry["url"] = entry["url"][: old.start(1)] + str(new)
+        k += int(entry.get("count", 1))
+    for key, value in overrides.items():
+        doc[key] = value
+    return parse_mission(doc, path)
+
+
+async def fly_against_sitl(mission: Mission, timeout_s: float = 120.0) -> tuple[FlightReport, Simulator]:
+    assert mission.sitl is not None
+    cfg = config_from_dict(sitl_config(mission))
+    clock = ScaledClock(mission.sitl.speedup)
+    async with Network(clock=clock) as net:
+        flight = Flight(mission, net)
+        task = asyncio.create_task(flight.run())
+        await asyncio.sleep(0.05)  # links open before the SITL speaks
+        async with Simulator(cfg) as sim:
+            report = await asyncio.wait_for(task, timeout_s)
+    return report, sim
