@@ -1,0 +1,59 @@
+"""Operator command payloads -> OperatorCommand, or one-line CommandError."""
+
+from __future__ import annotations
+
+import pytest
+
+from swarmctl.telemetry.commands import CommandError, OperatorCommand, parse_command
+
+IDS = ("px4-1", "px4-2")
+
+
+@pytest.mark.parametrize(
+    ("payload", "topic_vehicle", "expected"),
+    [
+        (b"land", None, OperatorCommand("land")),
+        (b"  HOLD\n", None, OperatorCommand("hold")),
+        (b'{"action": "rtl", "vehicle": "px4-2", "id": "r1"}', None,
+         OperatorCommand("rtl", "px4-2", "r1")),
+        (b'{"action": "resume", "vehicle": "all"}', None, OperatorCommand("resume")),
+        (b'{"action": "land", "id": 7}', None, OperatorCommand("land", None, "7")),
+        (b"hold", "px4-1", OperatorCommand("hold", "px4-1")),
+        (b'{"action": "hold", "vehicle": "px4-1"}', "px4-1", OperatorCommand("hold", "px4-1")),
+    ],
+)
+def test_valid_commands(payload: bytes, topic_vehicle: str | None,
+                        expected: OperatorCommand) -> None:
+    assert parse_command(payload, IDS, topic_vehicle) == expected
+
+
+@pytest.mark.parametrize(
+    ("payload", "topic_vehicle", "reason"),
+    [
+        (b"", None, "empty payload"),
+        (b"fly", None, "action: expected one of"),
+        (b"{not json", None, "invalid JSON"),
+        (b"[1, 2]", None, "action: expected"),
+        (b'"land"', None, "action: expected"),
+        (b'{"vehicle": "px4-1"}', None, "action: expected"),
+        (b'{"action": "land", "vehicle": "px4-9"}', None, "no vehicle 'px4-9'"),
+        (b'{"action": "land", "vehicle": 3}', None, "expected a vehicle id string"),
+        (b'{"action": "land", "speed": 3}', None, "unknown key 'speed'"),
+        (b'{"action": "land", "vehicle": "px4-2"}', "px4-1", "but the topic is for"),
+        (b"hold", "px4-7", "no vehicle 'px4-7'"),
+        (b'{"action": "land", "id": [1]}', None, "id: expected"),
+        (b"\xff\xfe", None, "not UTF-8"),
+        (b"x" * 2000, None, "exceeds 1024"),
+    ],
+)
+def test_malformed_commands(payload: bytes, topic_vehicle: str | None, reason: str) -> None:
+    with pytest.raises(CommandError) as info:
+        parse_command(payload, IDS, topic_vehicle)
+    assert reason in info.value.reason
+    assert "\n" not in str(info.value)
+
+
+def test_request_id_is_kept_on_errors() -> None:
+    with pytest.raises(CommandError) as info:
+        parse_command(b'{"action": "dance", "id": "r9"}', IDS)
+    assert info.value.request_id == "r9"
