@@ -290,9 +290,10 @@ class Autopilot:
         self._ack(msg, result)
 
     def _cmd_arm(self, p: list[float]) -> int:
-        if not _finite(p[0], p[1]):
+        if not _finite(p[0]):
             return DENIED
-        force = int(p[1]) == FORCE_MAGIC
+        # Unused params arrive as NaN (MAVSDK sends them so).
+        force = _finite(p[1]) and int(p[1]) == FORCE_MAGIC
         if p[0] == 1.0:
             if self.armed:
                 return ACCEPTED
@@ -589,6 +590,8 @@ class Autopilot:
                 self.landed_state = LandedState.IN_AIR
                 self.statustext("Takeoff complete")
                 self._set_behaviour(self.profile.behaviour_after_takeoff)
+                # Finish the climb in the hold rather than stopping 0.2 m short.
+                self.fleet.target_ned_m[i, 2] = self.takeoff_target_down
             else:
                 self.landed_state = LandedState.TAKEOFF
             return

@@ -391,6 +391,9 @@ class Simulator:
             vel[below] = 0.0
             for k in np.nonzero(impact)[0]:
                 self._crash(int(k), "ground", pos)
+        parked = ~moving & on_ground
+        pos[parked, 2] = 0.0
+        vel[parked] = 0.0
         self._accel = (vel - old_v) / self.dt_s
         f.position_ned_m = pos
         f.velocity_ned_m_s = vel

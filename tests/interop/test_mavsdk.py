@@ -1,0 +1,89 @@
+"""MAVSDK (v4 native binding, asyncio API) flies a SITL vehicle end to end over real UDP."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from sitl_sim.config import PortsConfig, SimConfig, VehicleConfig
+from sitl_sim.simulator import Simulator
+from tests.interop.conftest import free_udp_port
+
+# MAVSDK's timeouts are wall-clock; 5x real time stays well inside them.
+SPEEDUP = 5.0
+
+pytestmark = pytest.mark.timeout(60)
+
+
+async def _first(agen, predicate, timeout_s: float):
+    async def scan():
+        async for item in agen:
+            if predicate(item):
+                return item
+        return None
+
+    return await asyncio.wait_for(scan(), timeout_s)
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_mavsdk_arms_takes_off_flies_offboard_lands_and_disarms(flavour: str) -> None:
+    port = free_udp_port()
+    cfg = SimConfig(
+        vehicles=(VehicleConfig(1, flavour),),  # type: ignore[arg-type]
+        ports=PortsConfig(base_port=port),
+        speedup=SPEEDUP,
+    )
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            assert await system.get_system_id() == 1
+            telemetry = TelemetryAsync(system)
+            action = ActionAsync(system)
+            offboard = OffboardAsync(system)
+
+            assert await _first(telemetry.subscribe_health_all_ok(), bool, 10.0)
+            health = await telemetry.health()
+            assert health.is_global_position_ok and health.is_home_position_ok
+            assert health.is_local_position_ok and health.is_armable
+            home = await _first(telemetry.subscribe_home(), lambda h: True, 5.0)
+            assert abs(home.latitude_deg - cfg.home.lat_deg) < 1e-6
+
+            await action.arm()
+            assert await _first(telemetry.subscribe_armed(), bool, 5.0)
+            await action.takeoff()
+            pos = await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 1.5, 15.0)
+            assert pos is not None
+            assert await _first(telemetry.subscribe_in_air(), bool, 5.0)
+
+            north_before = sim.truth(1).position_ned_m[0]
+            await offboard.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
+            # PX4 wants setpoints streaming before OFFBOARD; MAVSDK streams them at 20 Hz.
+            await asyncio.sleep(1.5 / SPEEDUP)
+            for _attempt in range(5):
+                try:
+                    await offboard.start()
+                    break
+                except OffboardError:
+                    await asyncio.sleep(0.5 / SPEEDUP)
+            assert await offboard.is_active()
+            vel = await _first(telemetry.subscribe_velocity_ned(), lambda v: v.north_m_s > 1.8, 10.0)
+            assert abs(vel.east_m_s) < 0.1 and abs(vel.down_m_s) < 0.2
+            await asyncio.sleep(2.0 / SPEEDUP)
+            truth = sim.truth(1)
+            assert truth.mode == ("OFFBOARD" if flavour == "px4" else "GUIDED")
+            assert truth.position_ned_m[0] - north_before > 2.0
+            await offboard.stop()
+
+            await action.land()
+            assert await _first(telemetry.subscribe_armed(), lambda a: not a, 20.0) is False
+            truth = sim.truth(1)
+            assert not truth.armed and truth.position_ned_m[2] == 0.0
+            assert not truth.crashed
