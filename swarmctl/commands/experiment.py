@@ -21,7 +21,7 @@ from swarmctl.experiment.runner import Cell, run_experiment
 from swarmctl.experiment.spec import (
     ExperimentSpec,
     apply_override,
-    load_experiment,
+    read_experiment_data,
     spec_from_dict,
     spec_to_dict,
 )
@@ -80,15 +80,16 @@ def parse_sweep(text: str) -> list[float]:
 
 
 def _spec(args: argparse.Namespace) -> ExperimentSpec:
+    # --set applies to the file as written (so flocking.preset=paper changes the preset's
+    # defaults), or to the complete stored spec of a results file.
     if args.rerun:
-        base = load_results(args.rerun).spec
+        data = spec_to_dict(load_results(args.rerun).spec)
         source = str(args.rerun)
     elif args.file:
-        base = load_experiment(args.file)
+        data = read_experiment_data(args.file)
         source = str(args.file)
     else:
         raise UserError("give an experiment FILE or --rerun RESULTS.json")
-    data = spec_to_dict(base)
     if args.episodes is not None:
         data["episodes"] = args.episodes
     if args.seed is not None:

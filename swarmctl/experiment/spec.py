@@ -31,6 +31,7 @@ __all__ = [
     "apply_override",
     "load_experiment",
     "place_shape",
+    "read_experiment_data",
     "spec_from_dict",
     "spec_to_dict",
 ]
@@ -346,8 +347,8 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
     )
 
 
-def load_experiment(path: str | Path) -> ExperimentSpec:
-    """Read and validate an experiment YAML file; errors are one line naming file and field."""
+def read_experiment_data(path: str | Path) -> dict[str, Any]:
+    """The parsed YAML document of an experiment file (not yet validated)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -361,7 +362,14 @@ def load_experiment(path: str | Path) -> ExperimentSpec:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "file"
         raise MissionError(where, f"not valid YAML: {getattr(err, 'problem', err)}", str(p)) from None
-    return spec_from_dict(data, str(p))
+    if not isinstance(data, dict):
+        raise MissionError("file", "expected a mapping of experiment settings", str(p))
+    return data
+
+
+def load_experiment(path: str | Path) -> ExperimentSpec:
+    """Read and validate an experiment YAML file; errors are one line naming file and field."""
+    return spec_from_dict(read_experiment_data(path), str(path))
 
 
 def apply_override(data: dict[str, Any], assignment: str) -> None:

@@ -1,0 +1,53 @@
+"""``swarmctl plot FILE...``: PNG figures from experiment results (.json) or traces (.npz).
+
+Results give the per-episode compactness figure and, if they hold a sweep, the
+weight-sweep figure; a trace (an experiment's ``--trace-episode`` file, or the
+flight recorder's) gives the rule magnitudes of one drone and the trajectories.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from swarmctl.errors import UserError
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("files", nargs="+", metavar="FILE", help="results .json or trace .npz files")
+    parser.add_argument("--out", default=".", metavar="DIR", help="directory for the PNGs (default: .)")
+    parser.add_argument("--drone", type=int, default=0, help="drone whose rule magnitudes to plot (trace)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from swarmctl import plots
+    from swarmctl.experiment.results import load_results
+    from swarmctl.trace import Trace
+
+    out = Path(args.out)
+    written: list[Path] = []
+    for name in args.files:
+        path = Path(name)
+        stem = path.stem
+        if path.suffix == ".json":
+            result = load_results(path)
+            written.append(plots.plot_compactness(result, out / f"{stem}-compactness.png"))
+            if any(c.weight is not None for c in result.cells):
+                written.append(plots.plot_sweep(result, out / f"{stem}-sweep.png"))
+        elif path.suffix == ".npz":
+            trace = Trace.load(path)
+            if not 0 <= args.drone < trace.vehicles:
+                raise UserError(f"--drone: {path} has drones 0..{trace.vehicles - 1}, got {args.drone}")
+            written.append(
+                plots.plot_rule_magnitudes(
+                    trace, out / f"{stem}-rules-d{args.drone}.png", args.drone, f"{stem}: drone {args.drone}"
+                )
+            )
+            written.append(plots.plot_trajectories(trace, out / f"{stem}-trajectories.png", stem))
+        else:
+            raise UserError(f"{path}: expected a results .json or a trace .npz")
+    for p in written:
+        print(f"wrote {p}")
+    return 0
