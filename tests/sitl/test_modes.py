@@ -1,0 +1,123 @@
+"""Each flavour's identity and mode numbers, and COMMAND_ACK results, over real UDP."""
+
+from __future__ import annotations
+
+from tests.sitl.client import NAN, stream_velocity
+from tests.sitl.conftest import Factory
+
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+PX4_OFFBOARD = 6 << 16
+PX4_HOLD = (4 << 16) | (3 << 24)
+PX4_LAND = (4 << 16) | (6 << 24)
+PX4_RTL = (4 << 16) | (5 << 24)
+
+
+async def test_px4_heartbeat_identity_and_boot_mode(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="px4")
+    await sim.advance(1.5)
+    hb = client.last("HEARTBEAT", 1)
+    assert (hb.autopilot, hb.type) == (12, 2)
+    assert hb.base_mode & 1 and not hb.base_mode & 128
+    assert hb.custom_mode == PX4_HOLD
+    assert hb.system_status == 3  # STANDBY
+    assert hb.get_srcComponent() == 1
+
+
+async def test_ardupilot_heartbeat_identity_and_boot_mode(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="ardupilot")
+    await sim.advance(1.5)
+    hb = client.last("HEARTBEAT", 1)
+    assert (hb.autopilot, hb.type, hb.custom_mode) == (3, 2, 0)  # STABILIZE
+
+
+async def test_px4_offboard_needs_a_setpoint_stream_first(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="px4")
+    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == TEMP_REJECTED
+    await stream_velocity(sim, client, 1, (0, 0, 0), 0.4)
+    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == TEMP_REJECTED  # not yet ~1 s
+    await stream_velocity(sim, client, 1, (0, 0, 0), 0.8)
+    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == ACCEPTED
+    await sim.advance(1.1)
+    assert client.last("HEARTBEAT", 1).custom_mode == PX4_OFFBOARD
+
+
+async def test_px4_mode_numbers_land_rtl_hold(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="px4")
+    from tests.sitl.client import fly_up
+
+    await fly_up(sim, client, 1)
+    assert sim.truth(1).custom_mode == PX4_HOLD  # PX4 holds after takeoff
+    assert await client.command_ack(sim, 1, 176, 1 | 128, 4, 5) == ACCEPTED
+    await sim.advance(1.1)
+    assert client.last("HEARTBEAT", 1).custom_mode == PX4_RTL
+    assert await client.command_ack(sim, 1, 176, 1 | 128, 4, 6) == ACCEPTED
+    await sim.advance(1.1)
+    assert client.last("HEARTBEAT", 1).custom_mode == PX4_LAND
+    assert await client.command_ack(sim, 1, 176, 1, 99, 0) == DENIED  # no such main mode
+    assert await client.command_ack(sim, 1, 176, 0, 4, 3) == DENIED  # custom flag missing
+
+
+async def test_ardupilot_mode_numbers_guided_takeoff_semantics(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="ardupilot")
+    assert await client.command_ack(sim, 1, 400, 1) == ACCEPTED
+    # ArduPilot: takeoff only in GUIDED
+    assert await client.command_ack(sim, 1, 22, 0, 0, 0, NAN, NAN, NAN, 6.0) == FAILED
+    assert await client.command_ack(sim, 1, 176, 1, 4, 0) == ACCEPTED
+    # param7 is metres above home
+    assert await client.command_ack(sim, 1, 22, 0, 0, 0, NAN, NAN, NAN, 6.0) == ACCEPTED
+    assert await sim.wait_until(lambda: sim.truth(1).position_ned_m[2] < -5.9, 20.0)
+    await sim.advance(1.1)
+    assert client.last("HEARTBEAT", 1).custom_mode == 4  # still GUIDED
+    for mode in (9, 6, 5, 17):  # LAND, RTL, LOITER, BRAKE
+        assert await client.command_ack(sim, 1, 176, 1, mode, 0) == ACCEPTED
+        await sim.advance(1.1)
+        assert client.last("HEARTBEAT", 1).custom_mode == mode
+    assert await client.command_ack(sim, 1, 176, 1, 77, 0) == DENIED
+
+
+async def test_px4_takeoff_param7_is_amsl(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="px4")
+    home_amsl = sim.config.home.alt_m
+    assert await client.command_ack(sim, 1, 22, 0, 0, 0, NAN, NAN, NAN, home_amsl + 7) == TEMP_REJECTED
+    assert await client.command_ack(sim, 1, 400, 1) == ACCEPTED
+    assert await client.command_ack(sim, 1, 22, 0, 0, 0, NAN, NAN, NAN, home_amsl + 7) == ACCEPTED
+    assert await sim.wait_until(lambda: sim.truth(1).position_ned_m[2] < -6.9, 20.0)
+    await sim.advance(2.0)
+    assert abs(sim.truth(1).position_ned_m[2] + 7.0) < 0.2
+
+
+async def test_command_results(make_sim: Factory) -> None:
+    sim, client = await make_sim()
+    assert await client.command_ack(sim, 1, 31000, 0) == UNSUPPORTED  # unknown command
+    assert await client.command_ack(sim, 1, 400, 0) == ACCEPTED  # disarm while disarmed
+    assert await client.command_ack(sim, 1, 400, NAN) == DENIED
+    assert await client.command_ack(sim, 1, 512, 148) == ACCEPTED  # AUTOPILOT_VERSION
+    assert await client.command_ack(sim, 1, 512, 242) == ACCEPTED  # HOME_POSITION
+    assert await client.command_ack(sim, 1, 512, 9999) == UNSUPPORTED
+    await sim.advance(0.1)
+    av = client.last("AUTOPILOT_VERSION", 1)
+    assert av is not None and av.capabilities & 0x2000  # MAVLINK2
+    assert client.last("HOME_POSITION", 1) is not None
+    # in the air, disarm is denied unless forced
+    from tests.sitl.client import fly_up
+
+    await fly_up(sim, client, 1)
+    assert await client.command_ack(sim, 1, 400, 0) == DENIED
+    assert sim.truth(1).armed
+
+
+async def test_set_message_interval_changes_rate(make_sim: Factory) -> None:
+    sim, client = await make_sim(position_rate_hz=10.0)
+    await sim.advance(1.0)
+    n0 = len(client.of_type("LOCAL_POSITION_NED"))
+    assert await client.command_ack(sim, 1, 511, 32, 20_000) == ACCEPTED  # 50 Hz
+    start = len(client.of_type("LOCAL_POSITION_NED"))
+    await sim.advance(2.0)
+    fast = len(client.of_type("LOCAL_POSITION_NED")) - start
+    assert 8 <= n0 <= 13
+    assert 95 <= fast <= 105
+    assert await client.command_ack(sim, 1, 511, 32, -1) == ACCEPTED  # off
+    start = len(client.of_type("LOCAL_POSITION_NED"))
+    await sim.advance(1.0)
+    assert len(client.of_type("LOCAL_POSITION_NED")) - start <= 1
+    assert await client.command_ack(sim, 1, 511, 9999, 1000) == UNSUPPORTED
