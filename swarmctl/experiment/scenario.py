@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from sitl_sim.world import ObstacleField, paper_layout, random_starts
 from swarmctl.experiment.spec import ExperimentSpec, LayoutSpec, place_shape
-from swarmctl.obstacles import Shape, parse_obstacles
+from swarmctl.obstacles import Diamond, PointSet, Shape, parse_obstacles
 
 __all__ = ["episode_rngs", "episode_setup", "make_layout"]
 
@@ -31,10 +31,17 @@ def make_layout(spec: LayoutSpec, rng: np.random.Generator) -> ObstacleField:
     if spec.generator == "paper":
         lx0, ly0, lx1, ly1 = (round(v) for v in spec.region)
         field = paper_layout(rng, spec.count, (lx0, lx1), (ly0, ly1), spec.walls)
-        if spec.collide_with == "shapes":
-            field = ObstacleField.from_shapes(field.shapes, collide_with="shapes", points=field.points)
-        return field
-    shapes: list[Shape]
+        if spec.scale == 1.0 and spec.collide_with == "points":
+            return field
+        # The same layout in other length units (the region stays in paper units).
+        k = spec.scale
+        shapes: list[Shape] = [
+            Diamond((s.left[0] * k, s.left[1] * k), s.half_diagonal * k)
+            if isinstance(s, Diamond)
+            else PointSet(np.asarray(s.boundary_points(1.0)) * k)
+            for s in field.shapes
+        ]
+        return ObstacleField.from_shapes(shapes, collide_with=spec.collide_with, points=field.points * k)
     if spec.generator == "fixed":
         shapes = parse_obstacles(list(spec.shapes), "world.obstacles.shapes")
     else:

@@ -66,6 +66,7 @@ class LayoutSpec:
     shapes: tuple[dict[str, Any], ...] = ()
     spacing: float = 5.0
     collide_with: Literal["shapes", "points"] = "shapes"
+    scale: float = 1.0  # paper generator: world length per paper unit (e.g. 0.25 m)
 
 
 @dataclass(frozen=True)
@@ -170,6 +171,7 @@ def _layout(sec: Section | None) -> LayoutSpec:
     walls = sec.boolean("walls", d.walls)
     region = _box(sec, "region", d.region)
     spacing = sec.number("spacing", d.spacing, minimum=0.0, exclusive_minimum=True)
+    scale = sec.number("scale", d.scale, minimum=0.0, exclusive_minimum=True)
     collide = sec.choice("collide_with", ("shapes", "points"), "points" if gen == "paper" else "shapes")
     shape: dict[str, Any] = dict(d.shape)
     if sec.has("shape"):
@@ -190,7 +192,7 @@ def _layout(sec: Section | None) -> LayoutSpec:
     if gen == "fixed" and not shapes:
         sec.fail("shapes", "a fixed layout needs a list of shapes")
     sec.finish()
-    return LayoutSpec(gen, count, walls, region, shape, shapes, spacing, collide)  # type: ignore[arg-type]
+    return LayoutSpec(gen, count, walls, region, shape, shapes, spacing, collide, scale)  # type: ignore[arg-type]
 
 
 def place_shape(shape: Mapping[str, Any], x: float, y: float, field_name: str, source: str | None) -> Any:
@@ -414,6 +416,7 @@ def spec_to_dict(spec: ExperimentSpec) -> dict[str, Any]:
         "shape": dict(lay.shape),
         "spacing": lay.spacing,
         "collide_with": lay.collide_with,
+        "scale": lay.scale,
     }
     if lay.shapes:
         layout["shapes"] = [dict(s) for s in lay.shapes]
