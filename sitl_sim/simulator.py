@@ -197,8 +197,16 @@ class Simulator:
         """Unpaced mode: run ``sim_s`` of sim time as fast as possible, letting I/O through."""
         steps = max(1, round(sim_s / self.dt_s))
         for _ in range(steps):
+            sent = self._datagrams_sent()
             self.step()
-            await asyncio.sleep(0)
+            # asyncio reads one datagram per socket per loop pass: give receivers (often in
+            # this same loop, in tests) a pass per datagram just sent so none overflow.
+            for _ in range(self._datagrams_sent() - sent + 1):
+                await asyncio.sleep(0)
+
+    def _datagrams_sent(self) -> int:
+        links = [*self.vehicle_links, self.shared_link, self.gcs_link]
+        return sum(link.sent_datagrams for link in links if link is not None)
 
     async def wait_until(self, predicate: Callable[[], bool], timeout_sim_s: float) -> bool:
         """Wait (paced or not) until ``predicate()`` holds; False after ``timeout_sim_s`` of sim time."""

@@ -12,6 +12,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl_sim.codec import signing_timestamp
 from sitl_sim.simulator import Simulator
 
 NAN = math.nan
@@ -40,7 +41,7 @@ class MavClient:
         if signing_key is not None:
             self.out.signing.secret_key = signing_key
             self.out.signing.sign_outgoing = True
-            self.out.signing.timestamp = 1
+            self.out.signing.timestamp = signing_timestamp()
             self.parser.signing.secret_key = signing_key
         self.messages: list[Any] = []
         self.raw: list[bytes] = []
