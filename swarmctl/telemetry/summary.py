@@ -1,0 +1,250 @@
+"""The end-of-flight summary: per-vehicle outcomes and swarm figures, on screen and as JSON.
+
+:class:`SummaryAccumulator` watches the stream of snapshots (cheap, O(N^2) only
+over flying vehicles for the separation) and :meth:`SummaryAccumulator.finish`
+builds a :class:`FlightSummary`: arrivals, crashed and lost vehicles (flags are
+sticky: a vehicle lost once is reported lost, with when), mean compactness, the
+minimum separation between flying vehicles, duration, waypoints reached and,
+when given, the control loop's tick timing. The controller may pass its own
+per-tick figures (it sees every tick; the accumulator may see fewer).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmctl.errors import UserError
+from swarmctl.state import SwarmSnapshot, VehicleSnapshot
+from swarmctl.telemetry.jsonsafe import dumps
+
+__all__ = ["FlightSummary", "SummaryAccumulator", "VehicleOutcome"]
+
+
+@dataclass(frozen=True)
+class VehicleOutcome:
+    vehicle_id: str
+    system_id: int
+    arrived: bool
+    crashed: bool
+    lost: bool
+    final_phase: str
+    final_mode: str
+    first_lost_s: float | None = None     # elapsed time when first reported lost
+    first_crash_s: float | None = None
+    note: str = ""                        # e.g. a phase failure reason from the controller
+
+    @property
+    def outcome(self) -> str:
+        return ("crashed" if self.crashed else "lost" if self.lost
+                else "arrived" if self.arrived else "did not arrive")
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    mission: str
+    started_utc: str
+    duration_s: float
+    vehicles: tuple[VehicleOutcome, ...]
+    mean_compactness_m: float             # NaN when fewer than two vehicles ever flew
+    min_separation_m: float               # inf when fewer than two vehicles ever flew
+    waypoints_reached: int
+    waypoint_count: int
+    timing: Mapping[str, float] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    @property
+    def arrived(self) -> tuple[str, ...]:
+        return tuple(v.vehicle_id for v in self.vehicles if v.arrived and not v.crashed)
+
+    @property
+    def crashed(self) -> tuple[str, ...]:
+        return tuple(v.vehicle_id for v in self.vehicles if v.crashed)
+
+    @property
+    def lost(self) -> tuple[str, ...]:
+        return tuple(v.vehicle_id for v in self.vehicles if v.lost)
+
+    @property
+    def success(self) -> bool:
+        """Every vehicle arrived, none crashed or was lost."""
+        return len(self.arrived) == len(self.vehicles) and not self.crashed and not self.lost
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "mission": self.mission,
+            "started_utc": self.started_utc,
+            "duration_s": self.duration_s,
+            "success": self.success,
+            "vehicle_count": len(self.vehicles),
+            "arrived_count": len(self.arrived),
+            "crashed_count": len(self.crashed),
+            "lost_count": len(self.lost),
+            "arrived": list(self.arrived),
+            "crashed": list(self.crashed),
+            "lost": list(self.lost),
+            "mean_compactness_m": self.mean_compactness_m,
+            "min_separation_m": self.min_separation_m,
+            "waypoints_reached": self.waypoints_reached,
+            "waypoint_count": self.waypoint_count,
+            "timing": dict(self.timing),
+            "notes": list(self.notes),
+            "vehicles": [
+                {
+                    "vehicle_id": v.vehicle_id,
+                    "system_id": v.system_id,
+                    "outcome": v.outcome,
+                    "arrived": v.arrived,
+                    "crashed": v.crashed,
+                    "lost": v.lost,
+                    "final_phase": v.final_phase,
+                    "final_mode": v.final_mode,
+                    "first_lost_s": v.first_lost_s,
+                    "first_crash_s": v.first_crash_s,
+                    "note": v.note,
+                }
+                for v in self.vehicles
+            ],
+        }
+
+    def to_json(self) -> str:
+        return dumps(self.to_dict(), indent=2) + "\n"
+
+    def write_json(self, path: str | Path) -> Path:
+        p = Path(path)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(self.to_json(), encoding="utf-8")
+        except OSError as err:
+            raise UserError(f"{p}: cannot write the summary: {err.strerror or err}") from None
+        return p
+
+    def text(self) -> str:
+        n = len(self.vehicles)
+
+        def named(ids: tuple[str, ...]) -> str:
+            return f" ({', '.join(ids)})" if ids else ""
+
+        sep = "-" if math.isinf(self.min_separation_m) else f"{self.min_separation_m:.2f} m"
+        comp = "-" if math.isnan(self.mean_compactness_m) else f"{self.mean_compactness_m:.1f} m"
+        lines = [
+            f"flight {self.mission!r}: {n} vehicles, {self.duration_s:.1f} s"
+            + ("" if self.success else "  (NOT all vehicles arrived)"),
+            f"  arrived {len(self.arrived)}/{n}, crashed {len(self.crashed)}{named(self.crashed)}, "
+            f"lost {len(self.lost)}{named(self.lost)}",
+            f"  mean compactness {comp}, min separation {sep}",
+            f"  waypoints {self.waypoints_reached}/{self.waypoint_count}",
+        ]
+        others = [v for v in self.vehicles if not v.arrived or v.crashed or v.lost or v.note]
+        lines += [f"  {v.vehicle_id}: {v.outcome}, ended in {v.final_phase}"
+                  + (f" ({v.note})" if v.note else "") for v in others]
+        t = self.timing
+        if t:
+            def ms(key: str) -> str:
+                value = t.get(key, float("nan"))
+                return "-" if not math.isfinite(value) else f"{1000 * value:.2f} ms"
+
+            lines.append(f"  control ticks: jitter p50 {ms('jitter_p50_s')}, p99 "
+                         f"{ms('jitter_p99_s')}; compute p99 {ms('compute_p99_s')}")
+        lines += [f"  note: {note}" for note in self.notes]
+        return "\n".join(lines)
+
+
+class SummaryAccumulator:
+    """Feed every snapshot (or every few) with ``observe``; ``finish`` builds the summary."""
+
+    def __init__(self, mission: str, started: datetime | None = None) -> None:
+        self.mission = mission
+        self.started = (started or datetime.now(UTC)).astimezone(UTC)
+        self.latest: SwarmSnapshot | None = None
+        self._arrived: set[str] = set()
+        self._crashed: dict[str, float] = {}
+        self._lost: dict[str, float] = {}
+        self._compactness_sum_m = 0.0
+        self._compactness_count = 0
+        self._min_separation_m = math.inf
+        self._max_waypoint = 0
+
+    def observe(self, snap: SwarmSnapshot) -> None:
+        self.latest = snap
+        for v in snap.vehicles:
+            if v.arrived:
+                self._arrived.add(v.vehicle_id)
+            if v.crashed:
+                self._crashed.setdefault(v.vehicle_id, snap.elapsed_s)
+            if v.lost:
+                self._lost.setdefault(v.vehicle_id, snap.elapsed_s)
+        flying = [v for v in snap.vehicles if _flying(v)]
+        if len(flying) >= 2:
+            if math.isfinite(snap.compactness_m):
+                self._compactness_sum_m += snap.compactness_m
+                self._compactness_count += 1
+            pos = np.array([v.position_ned_m for v in flying], dtype=np.float64)
+            gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+            np.fill_diagonal(gaps, np.inf)
+            self._min_separation_m = min(self._min_separation_m, float(gaps.min()))
+        # waypoint_index k means waypoints 0..k-1 were reached; the controller leaves it on
+        # the last one and marks vehicles arrived when the flock's centre reaches that
+        reached = snap.waypoint_count if self._arrived else snap.waypoint_index
+        self._max_waypoint = max(self._max_waypoint, reached)
+
+    def finish(
+        self,
+        *,
+        duration_s: float | None = None,
+        mean_compactness_m: float | None = None,
+        min_separation_m: float | None = None,
+        waypoints_reached: int | None = None,
+        timing: Mapping[str, float] | None = None,
+        notes: tuple[str, ...] = (),
+        vehicle_notes: Mapping[str, str] | None = None,
+    ) -> FlightSummary:
+        """Overrides (from the control loop, which sees every tick) win over what was observed."""
+        last = self.latest
+        vehicles = last.vehicles if last is not None else ()
+        vnotes = vehicle_notes or {}
+        outcomes = tuple(
+            VehicleOutcome(
+                vehicle_id=v.vehicle_id,
+                system_id=v.system_id,
+                arrived=v.vehicle_id in self._arrived,
+                crashed=v.vehicle_id in self._crashed,
+                lost=v.vehicle_id in self._lost,
+                final_phase=v.phase,
+                final_mode=v.mode,
+                first_lost_s=self._lost.get(v.vehicle_id),
+                first_crash_s=self._crashed.get(v.vehicle_id),
+                note=vnotes.get(v.vehicle_id, ""),
+            )
+            for v in vehicles
+        )
+        observed_mean = (self._compactness_sum_m / self._compactness_count
+                         if self._compactness_count else math.nan)
+        count = last.waypoint_count if last is not None else 0
+        return FlightSummary(
+            mission=self.mission,
+            started_utc=self.started.strftime("%Y-%m-%dT%H:%M:%SZ"),
+            duration_s=(duration_s if duration_s is not None
+                        else last.elapsed_s if last is not None else 0.0),
+            vehicles=outcomes,
+            mean_compactness_m=(observed_mean if mean_compactness_m is None
+                                else mean_compactness_m),
+            min_separation_m=(self._min_separation_m if min_separation_m is None
+                              else min_separation_m),
+            waypoints_reached=(min(self._max_waypoint, count) if waypoints_reached is None
+                               else waypoints_reached),
+            waypoint_count=count,
+            timing=dict(timing or {}),
+            notes=notes,
+        )
+
+
+def _flying(v: VehicleSnapshot) -> bool:
+    """Armed, not crashed or lost: the vehicles whose separation matters."""
+    return v.armed and not v.crashed and not v.lost
