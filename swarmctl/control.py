@@ -113,7 +113,7 @@ def local_from_shared(state: VehicleState, shared_ned_m: FloatArray, origin: Geo
 
 @dataclass
 class TickTiming:
-    """Per-tick timing, controller clock: start lateness (jitter), period, compute time."""
+    """Per-tick timing: start lateness (jitter) and period in controller seconds, compute in wall seconds."""
 
     jitter_s: list[float] = field(default_factory=list)
     period_s: list[float] = field(default_factory=list)
@@ -130,8 +130,8 @@ class TickTiming:
             "jitter_p50_s": pct(self.jitter_s, 50),
             "jitter_p99_s": pct(self.jitter_s, 99),
             "jitter_max_s": max(self.jitter_s, default=float("nan")),
-            "compute_p50_s": pct(self.compute_s, 50),
-            "compute_p99_s": pct(self.compute_s, 99),
+            "compute_wall_p50_s": pct(self.compute_s, 50),
+            "compute_wall_p99_s": pct(self.compute_s, 99),
             "overruns": float(self.overruns),
         }
 
@@ -216,8 +216,7 @@ class ControlLoop:
             previous = now
             t0 = time.perf_counter()
             self.tick(now)
-            # perf_counter is wall time: convert to controller seconds for one unit throughout.
-            self.timing.compute_s.append((time.perf_counter() - t0) / self.clock.wall_s(1.0))
+            self.timing.compute_s.append(time.perf_counter() - t0)  # wall (CPU) seconds
             k += 1
 
     # ------------------------------------------------------------ one tick

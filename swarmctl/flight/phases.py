@@ -251,6 +251,7 @@ class Flight:
         try:
             attempts, detail = await body(fv, limit)
         except _PhaseError as err:
+            err.result.phase = name
             err.result.duration_s = self.clock.now() - t0
             self.results[fv.spec.id].append(err.result)
             raise

@@ -23,7 +23,7 @@ import yaml
 from swarmctl.errors import MissionError
 from swarmctl.link.url import UrlError, parse_url
 from swarmctl.mission import Mission
-from swarmctl.obstacles import Circle, PointSet, Polygon, Shape
+from swarmctl.obstacles import Circle, PointSet, Shape
 
 __all__ = ["SitlProcess", "shape_spec", "sitl_config"]
 
@@ -37,8 +37,9 @@ def shape_spec(shape: Shape) -> dict[str, Any]:
                 "radius": float(shape.radius)}  # fmt: skip
     if isinstance(shape, PointSet):
         return {"type": "points", "points": np.asarray(shape.points).tolist()}
-    if isinstance(shape, Polygon):
-        return {"type": "polygon", "vertices": np.asarray(shape.vertices).tolist()}
+    vertices = shape.polygon_vertices()  # boxes, diamonds, polygons
+    if vertices is not None:
+        return {"type": "polygon", "vertices": np.asarray(vertices).tolist()}
     raise TypeError(f"cannot describe obstacle {shape!r}")
 
 

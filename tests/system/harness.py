@@ -68,7 +68,9 @@ def load_on_free_ports(name: str, **overrides: Any) -> Mission:
     return parse_mission(doc, path)
 
 
-async def fly_against_sitl(mission: Mission, timeout_s: float = 120.0) -> tuple[FlightReport, Simulator]:
+async def fly_against_sitl(
+    mission: Mission, timeout_s: float = 110.0
+) -> tuple[FlightReport, Simulator, Flight]:
     assert mission.sitl is not None
     cfg = config_from_dict(sitl_config(mission))
     clock = ScaledClock(mission.sitl.speedup)
@@ -78,4 +80,4 @@ async def fly_against_sitl(mission: Mission, timeout_s: float = 120.0) -> tuple[
         await asyncio.sleep(0.05)  # links open before the SITL speaks
         async with Simulator(cfg) as sim:
             report = await asyncio.wait_for(task, timeout_s)
-    return report, sim
+    return report, sim, flight
