@@ -499,7 +499,12 @@ def test_top_level_not_a_mapping(tmp_path: Path) -> None:
         load_mission(path)
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "missions").glob("*.yaml")),
+# missions/ also holds experiment files (paper-free.yaml, ...: docs/experiments.md)
+FLIGHT_MISSIONS = ("demo", "paper-metres", "ardupilot", "shared-port", "different-origins",
+                   "link-loss")
+
+
+@pytest.mark.parametrize("path", [REPO / "missions" / f"{name}.yaml" for name in FLIGHT_MISSIONS],
                          ids=lambda p: p.name)
 def test_every_shipped_mission_validates(path: Path) -> None:
     m = load_mission(path)

@@ -72,6 +72,8 @@ def summarise(m: Mission) -> str:
         lines.append(f"  mqtt        {m.mqtt.host}:{m.mqtt.port} '{m.mqtt.topic_prefix}' "
                      f"at {m.mqtt.rate_hz:g} Hz")
     if m.sitl is not None:
-        lines.append(f"  sitl        speed-up {m.sitl.speedup:g}, {m.sitl.dynamics}, "
-                     f"{len(m.sitl.faults)} fault(s)")
+        moved = sum(1 for sv in m.sitl.vehicles if any(sv.origin_offset_ned_m))
+        lines.append(f"  sitl        speed-up {m.sitl.speedup:g}, {len(m.sitl.obstacles)} "
+                     f"obstacle(s), {len(m.sitl.faults)} fault(s)"
+                     + (f", {moved} vehicle(s) with their own EKF origin" if moved else ""))
     return "\n".join(lines)
