@@ -46,7 +46,7 @@ async def test_shared_port_mission_one_link_many_system_ids():
     assert len({v.url for v in mission.vehicles}) == 1
     report, sim, flight = await fly_against_sitl(mission)
     assert report.completed, report.stop_reason
-    links = {fv.state.transport.endpoint.key for fv in flight.vehicles}
+    links = {fv.state.transport.endpoint.key for fv in flight.vehicles if fv.state.transport}
     assert len(links) == 1
     peers = {fv.state.peer for fv in flight.vehicles}
     assert len(peers) == 1  # all heard through one SITL socket, routed by system id
@@ -66,8 +66,10 @@ async def test_different_ekf_origins_share_one_frame():
     truth = sim.positions_ned_m
     assert np.allclose(rec.position_ned_m[:, :2], truth[:, :2], atol=0.5)
     # ...although each vehicle's own LOCAL_POSITION_NED is about a different EKF origin.
+    assert mission.sitl is not None
+    assert all(fv.state.local_position_ned_m is not None for fv in flight.vehicles)
     offsets = np.array(
-        [np.subtract(rec.position_ned_m[i], fv.state.local_position_ned_m)
+        [np.subtract(rec.position_ned_m[i], fv.state.local_position_ned_m or (0.0, 0.0, 0.0))
          for i, fv in enumerate(flight.vehicles)]
     )  # fmt: skip
     expected = np.array([sv.origin_offset_ned_m for sv in mission.sitl.vehicles])
