@@ -94,6 +94,13 @@ def default_rates_hz(config: SimConfig) -> FloatArray:
     return np.array(out)
 
 
+def _used(type_mask: int, pos: FloatArray, vel: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Zero the fields type_mask says to ignore, so garbage there cannot leak into transforms."""
+    use_pos = np.array([not type_mask & (1 << k) for k in range(3)])
+    use_vel = np.array([not type_mask & (1 << (3 + k)) for k in range(3)])
+    return np.where(use_pos, pos, 0.0), np.where(use_vel, vel, 0.0)
+
+
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -242,7 +249,9 @@ class Autopilot:
             return
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
-            handler(msg)
+            # Hostile values (inf, NaN) are rejected after conversion; no warnings meanwhile.
+            with np.errstate(all="ignore"):
+                handler(msg)
 
     def _addressed(self, target_system: int, target_component: int | None = None) -> bool:
         if target_system not in (0, self.system_id):
@@ -458,8 +467,9 @@ class Autopilot:
     def _on_setpoint_local(self, msg: Any) -> None:
         if msg.target_system != self.system_id:
             return  # addressed to someone else (or broadcast, which PX4 ignores for setpoints)
-        pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
-        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        raw_pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
+        raw_vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        pos, vel = _used(msg.type_mask, raw_pos, raw_vel)
         frame = msg.coordinate_frame
         i = self.index
         yaw = float(self.fleet.yaw_rad[i])
@@ -480,13 +490,14 @@ class Autopilot:
         else:
             self.rejected_setpoints += 1
             return
-        self._take_setpoint(msg.type_mask, pos, vel, world_pos, world_vel, msg.yaw)
+        self._take_setpoint(msg.type_mask, raw_pos, raw_vel, world_pos, world_vel, msg.yaw)
 
     def _on_setpoint_global(self, msg: Any) -> None:
         if msg.target_system != self.system_id:
             return
         lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt)
-        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        raw_vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+        _, vel = _used(msg.type_mask, np.zeros(3), raw_vel)
         frame = msg.coordinate_frame
         if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
             alt_amsl = alt
@@ -502,7 +513,7 @@ class Autopilot:
             return
         pos_ok = _finite(alt) and -90 <= lat <= 90 and -180 <= lon <= 180
         world_pos = self.origins.world_from_geodetic(lat, lon, alt_amsl) if pos_ok else np.full(3, np.nan)
-        self._take_setpoint(msg.type_mask, world_pos, vel, world_pos, vel, msg.yaw)
+        self._take_setpoint(msg.type_mask, world_pos, raw_vel, world_pos, vel, msg.yaw)
 
     def _take_setpoint(
         self,
