@@ -239,3 +239,18 @@ def test_missing_and_malformed_files(tmp_path: Any) -> None:
     bad.write_text("name: [unclosed\n")
     with pytest.raises(MissionError, match="not valid YAML"):
         load_experiment(bad)
+
+
+def test_scaled_paper_layout_is_the_same_layout_in_metres() -> None:
+    from swarmctl.experiment.scenario import episode_rngs, make_layout
+
+    units = load_experiment("missions/paper-obstacles.yaml").layout
+    metres = load_experiment("missions/metres-obstacles.yaml").layout
+    a = make_layout(units, episode_rngs(0, 5)[1])
+    b = make_layout(metres, episode_rngs(0, 5)[1])
+    assert np.allclose(b.points, 0.25 * a.points)
+    assert b.collide_with == "shapes"
+    # Exact shapes: a diamond's centre is inside (distance 0), unlike the point test.
+    centre = 0.25 * (a.points[0] + np.array([25.0, 0.0]))
+    assert b.distance(centre[None])[0] == 0.0
+    assert a.distance((4.0 * centre)[None])[0] > 9.0
