@@ -149,17 +149,44 @@ def test_serial_default_baud() -> None:
 def test_signing_key_from_file_relative_to_mission(tmp_path: Path) -> None:
     (tmp_path / "key.hex").write_text("ab" * 32 + "\n")
     d = base()
-    d["vehicles"][0]["signing_key_file"] = "key.hex"
+    for v in d["vehicles"]:
+        v["signing_key_file"] = "key.hex"
     m = parse_mission(d, tmp_path / "m.yaml")
     assert m.vehicles[0].signing_key == bytes([0xAB]) * 32
-    assert m.vehicles[1].signing_key is None
+    assert m.vehicles[1].signing_key == bytes([0xAB]) * 32
     assert "ab" * 4 not in repr(m.vehicles[0]), "the key must never be printed"
+
+
+def test_signing_key_passphrase_is_hashed_like_mavproxy(tmp_path: Path) -> None:
+    import hashlib
+
+    (tmp_path / "key.txt").write_text("correct horse battery staple\n")
+    d = base()
+    for v in d["vehicles"]:
+        v["signing_key_file"] = str(tmp_path / "key.txt")
+    expected = hashlib.sha256(b"correct horse battery staple").digest()
+    assert parse_mission(d).vehicles[1].signing_key == expected
+
+
+def test_one_signing_key_for_the_whole_swarm(tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "key.hex").write_text("ab" * 32)
+    d = base()
+    d["vehicles"][0]["signing_key_file"] = "key.hex"
+    err = error_of(d, str(tmp_path / "m.yaml"))
+    assert err.field == "vehicles[1].signing_key_file"
+    assert "'b' has no signing key but 'a' has the key from file:" in err.reason
+    monkeypatch.setenv("OTHER_KEY", "cd" * 32)
+    d["vehicles"][1]["signing_key_env"] = "OTHER_KEY"
+    err = error_of(d, str(tmp_path / "m.yaml"))
+    assert err.field == "vehicles[1].signing_key_env" and "same signing key" in err.reason
 
 
 def test_signing_key_from_env(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("SWARM_KEY", "01" * 32)
     d = base()
-    d["vehicles"][0]["signing_key_env"] = "SWARM_KEY"
+    for v in d["vehicles"]:
+        v["signing_key_env"] = "SWARM_KEY"
     assert parse_mission(d).vehicles[0].signing_key == bytes([1]) * 32
 
 
@@ -178,12 +205,14 @@ def test_signing_key_env_not_set(monkeypatch: pytest.MonkeyPatch) -> None:
     assert "not set" in error_of(d).reason
 
 
-def test_signing_key_wrong_length(tmp_path: Path) -> None:
-    (tmp_path / "k").write_text("abcd")
+@pytest.mark.parametrize(("content", "reason"), [(b"  \n", "empty"),
+                                               (b"\xff\xfe\x00", "must be text")])
+def test_signing_key_file_unusable(tmp_path: Path, content: bytes, reason: str) -> None:
+    (tmp_path / "k").write_bytes(content)
     d = base()
     d["vehicles"][0]["signing_key_file"] = str(tmp_path / "k")
     err = error_of(d)
-    assert err.field == "vehicles[0].signing_key_file" and "64 hex" in err.reason
+    assert err.field == "vehicles[0].signing_key_file" and reason in err.reason
 
 
 def test_signing_key_file_missing(tmp_path: Path) -> None:

@@ -9,6 +9,7 @@ is returned half-built.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import re
@@ -313,13 +314,20 @@ def _signing_key(sec: Section, base_dir: Path) -> tuple[bytes | None, str | None
 
 
 def _decode_key(raw: bytes, sec: Section, key: str) -> bytes:
-    """A MAVLink 2 signing key is 32 bytes: 64 hex digits, or exactly 32 raw bytes."""
-    text = raw.strip()
-    if re.fullmatch(rb"[0-9a-fA-F]{64}", text):
-        return bytes.fromhex(text.decode())
-    if len(raw) == 32:
-        return raw
-    sec.fail(key, "a signing key must be 64 hex digits (or a 32-byte binary file)")
+    """A MAVLink 2 signing key (32 bytes): 64 hex digits, else SHA-256 of a passphrase.
+
+    The passphrase form is MAVProxy's ``signing setup`` and the bundled SITL's, so one
+    key file serves the controller, the SITL and MAVProxy.
+    """
+    try:
+        text = raw.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        sec.fail(key, "a signing key must be text: 64 hex digits or a passphrase")
+    if not text:
+        sec.fail(key, "the signing key is empty")
+    if re.fullmatch(r"[0-9a-fA-F]{64}", text):
+        return bytes.fromhex(text)
+    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 def _check_vehicle_identities(
@@ -758,6 +766,16 @@ def _unknown_vehicle(field: str, vid: str, ids: Sequence[str], src: str | None) 
 
 def _cross_check(m: Mission, entry_of: Sequence[int], src: str | None) -> None:
     gcs = m.ground_station.system_id
+    # The link layer signs and verifies with one key for the whole swarm (and rejects
+    # unsigned packets once it has a key): a mixed swarm could not fly.
+    first = m.vehicles[0]
+    for i, v in enumerate(m.vehicles):
+        if v.signing_key != first.signing_key:
+            key = ("signing_key_env" if (v.signing_key_source or "").startswith("env:")
+                   else "signing_key_file")
+            fail(f"vehicles[{entry_of[i]}].{key}",
+                 f"{v.id!r} has {_key_text(v)} but {first.id!r} has {_key_text(first)}; "
+                 "every vehicle must use the same signing key (or none)", src)
     for i, v in enumerate(m.vehicles):
         if v.system_id == gcs:
             fail(f"vehicles[{entry_of[i]}].system_id",
@@ -794,6 +812,12 @@ def _cross_check(m: Mission, entry_of: Sequence[int], src: str | None) -> None:
                 fail(f"sitl.vehicles.{sv.vehicle_id}.start_ne_m",
                      f"start ({sv.start_ne_m[0]:.1f} N, {sv.start_ne_m[1]:.1f} E) is outside "
                      "the geofence polygon", src)
+
+
+def _key_text(v: VehicleSpec) -> str:
+    if v.signing_key is None:
+        return "no signing key"
+    return f"the key from {v.signing_key_source}"
 
 
 def _check_sitl_starts(m: Mission, src: str | None) -> None:
