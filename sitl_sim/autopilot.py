@@ -178,6 +178,10 @@ class Autopilot:
     def crashed(self) -> bool:
         return bool(self.fleet.crashed[self.index])
 
+    def _on_ground(self) -> bool:
+        # Scalar test: Fleet.on_ground builds the whole (N,) array, too slow per vehicle.
+        return bool(self.fleet.position_ned_m[self.index, 2] >= -0.05)
+
     @property
     def position(self) -> FloatArray:
         row: FloatArray = self.fleet.position_ned_m[self.index]
@@ -323,7 +327,7 @@ class Autopilot:
             self.armed_at_s = self.now_s
             self.ground_since_s = self.now_s
             self.fleet.motors_on[self.index] = True
-            if self.fleet.on_ground[self.index]:
+            if self._on_ground():
                 # PX4 and ArduPilot set home where they arm.
                 self.home_world = self.position.copy()
             self._set_behaviour(self.behaviour, self.custom_mode)
@@ -332,7 +336,7 @@ class Autopilot:
         if p[0] == 0.0:
             if not self.armed:
                 return ACCEPTED
-            if not self.fleet.on_ground[self.index] and not force:
+            if not self._on_ground() and not force:
                 self.statustext("Disarming denied: not landed", mavlink.MAV_SEVERITY_WARNING)
                 return DENIED
             self.disarm("Disarmed")
@@ -342,7 +346,7 @@ class Autopilot:
     def disarm(self, reason: str) -> None:
         self.armed = False
         self.fleet.motors_on[self.index] = False
-        self.landed_state = LandedState.ON_GROUND if self.fleet.on_ground[self.index] else self.landed_state
+        self.landed_state = LandedState.ON_GROUND if self._on_ground() else self.landed_state
         if self.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
             self._set_behaviour(Behaviour.HOLD if self.profile.name == "px4" else Behaviour.IDLE)
         self.statustext(reason)
@@ -355,7 +359,7 @@ class Autopilot:
         if self.profile.takeoff_requires_setpoint_mode and self.behaviour is not Behaviour.SETPOINT:
             self.statustext("Takeoff requires GUIDED", mavlink.MAV_SEVERITY_WARNING)
             return FAILED
-        if not self.fleet.on_ground[self.index]:
+        if not self._on_ground():
             return DENIED if self.profile.name == "ardupilot" else ACCEPTED
         alt = self.profile.takeoff_alt_above_home_m(p[6], self._home_alt_amsl_m(), self.fs.takeoff_alt_m)
         if not (math.isfinite(alt) and 0.5 <= alt <= 1000.0):
@@ -375,9 +379,7 @@ class Autopilot:
     def _cmd_mode_behaviour(self, behaviour: Behaviour) -> int:
         if self.crashed:
             return DENIED
-        if behaviour in (Behaviour.LAND, Behaviour.RTL) and (
-            not self.armed or self.fleet.on_ground[self.index]
-        ):
+        if behaviour in (Behaviour.LAND, Behaviour.RTL) and (not self.armed or self._on_ground()):
             # Already down: nothing to do, as PX4 accepts a land on the ground.
             if behaviour is Behaviour.LAND:
                 self._set_behaviour(Behaviour.LAND)
@@ -591,7 +593,7 @@ class Autopilot:
                 self.landed_state = LandedState.ON_GROUND
                 self.statustext("Crashed: vehicle down", mavlink.MAV_SEVERITY_EMERGENCY)
             return
-        on_ground = bool(f.on_ground[i])
+        on_ground = self._on_ground()
         if not self.armed:
             self.landed_state = LandedState.ON_GROUND if on_ground else LandedState.IN_AIR
             return

@@ -35,6 +35,8 @@ _EPOCH_2015 = 1420070400.0
 
 _LOCAL_POSITION_NED = struct.Struct("<Iffffff")
 _GLOBAL_POSITION_INT = struct.Struct("<IiiiihhhH")
+_ATTITUDE = struct.Struct("<Iffffff")
+_OBSTACLE_DISTANCE = struct.Struct("<Q72HHHBBffB")
 
 
 def signing_timestamp(now_unix_s: float | None = None) -> int:
@@ -42,9 +44,12 @@ def signing_timestamp(now_unix_s: float | None = None) -> int:
     return int((t - _EPOCH_2015) * 100_000)
 
 
+_EXTRA = [bytes((i,)) for i in range(256)]
+
+
 def _crc16(data: bytes, crc_extra: int) -> int:
     if _mcrf4xx is not None:
-        crc: int = _mcrf4xx(data + bytes((crc_extra,)), 0xFFFF)
+        crc: int = _mcrf4xx(data + _EXTRA[crc_extra], 0xFFFF)
         return crc
     x = mavlink.x25crc(data)
     x.accumulate(bytes((crc_extra,)))
@@ -80,11 +85,9 @@ class Encoder:
         self._last_timestamp = 0
 
     def frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-        n = len(payload)
         # MAVLink 2 strips trailing zero bytes (keeping at least one).
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
-        body = payload[:n]
+        body = payload.rstrip(b"\x00") or payload[:1]
+        n = len(body)
         incompat = _SIGNED if self.signing_key is not None else 0
         header = _HEADER.pack(
             0xFD, n, incompat, 0, self.seq, self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16
@@ -110,6 +113,35 @@ class Encoder:
         self, time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float
     ) -> bytes:
         return self.frame(32, 185, _LOCAL_POSITION_NED.pack(time_boot_ms, x, y, z, vx, vy, vz))
+
+    def attitude(self, time_boot_ms: int, roll: float, pitch: float, yaw: float) -> bytes:
+        return self.frame(30, 39, _ATTITUDE.pack(time_boot_ms, roll, pitch, yaw, 0.0, 0.0, 0.0))
+
+    def obstacle_distance(
+        self,
+        time_usec: int,
+        distances_cm: list[int],
+        min_cm: int,
+        max_cm: int,
+        sensor_type: int,
+        increment_deg: float,
+        frame: int,
+    ) -> bytes:
+        return self.frame(
+            330,
+            23,
+            _OBSTACLE_DISTANCE.pack(
+                time_usec,
+                *distances_cm,
+                min_cm,
+                max_cm,
+                sensor_type,
+                int(increment_deg),
+                increment_deg,
+                0.0,
+                frame,
+            ),
+        )
 
     def global_position_int(
         self,

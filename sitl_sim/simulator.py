@@ -34,7 +34,7 @@ from sitl_sim.endpoint import Link, LinkFault, open_link
 from sitl_sim.fleet import Fleet
 from sitl_sim.origins import Origins
 from sitl_sim.sensors import range_scan
-from sitl_sim.telemetry import Snapshot, build_message
+from sitl_sim.telemetry import HotRows, Snapshot, build_message
 from sitl_sim.world import ObstacleField
 
 __all__ = ["CrashEvent", "Simulator", "VehicleTruth"]
@@ -493,33 +493,37 @@ class Simulator:
         nd[due] += period[due]
         late = due & (nd <= now)
         nd[late] = now + period[late]
-        rows, cols = np.nonzero(due)
-        need_cols = set(cols.tolist())
-        names = [STREAMS[c] for c in range(len(STREAMS))]
-        need_pos = any(names[c] in _POSITION_STREAMS for c in need_cols) or bool(requested)
-        need_ranges = "OBSTACLE_DISTANCE" in {names[c] for c in need_cols}
-        del need_pos  # every message needs the snapshot's time; positions are cheap
+        need_ranges = bool(due[:, STREAMS.index("OBSTACLE_DISTANCE")].any())
         snap = self._snapshot(now, need_ranges)
+        hot = HotRows(snap, self.fleet.yaw_rad, self.config.range_sensor_max_m)
         max_range = self.config.range_sensor_max_m
-        per_vehicle: dict[int, list[str]] = {}
-        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-            per_vehicle.setdefault(r, []).append(names[c])
-        for i, req in requested:
-            per_vehicle.setdefault(i, []).extend(NAMES_BY_ID[m] for m in req)
-            req.clear()
-        for i, msg_names in per_vehicle.items():
-            ap = self.autopilots[i]
-            if ap.link_silent:
-                continue
-            enc = self.encoders[i]
-            for name in msg_names:
-                frame = build_message(name, i, ap, snap, enc, max_range)
-                self.stats.frames_sent += 1
-                for link in self._links_of[i]:
+        silent = {ap.index for ap in self.autopilots if ap.link_silent}
+        links_of = self._links_of
+        encoders = self.encoders
+        sent = 0
+        # Column by column: each message type's rows are converted once for all vehicles.
+        for k in np.nonzero(due.any(axis=0))[0].tolist():
+            name = STREAMS[k]
+            for i in np.nonzero(due[:, k])[0].tolist():
+                if i in silent:
+                    continue
+                frame = hot.frame(name, i, encoders[i])
+                if frame is None:
+                    frame = build_message(name, i, self.autopilots[i], snap, encoders[i], max_range)
+                sent += 1
+                for link in links_of[i]:
                     link.queue(frame)
-            if self.shared_link is None:
-                self.vehicle_links[i].flush()
-        if self.shared_link is not None:
-            self.shared_link.flush()
-        if self.gcs_link is not None:
-            self.gcs_link.flush()
+        for i, req in requested:
+            names = [NAMES_BY_ID[m] for m in req]
+            req.clear()
+            if i in silent:
+                continue
+            for name in names:
+                frame = build_message(name, i, self.autopilots[i], snap, encoders[i], max_range)
+                sent += 1
+                for link in links_of[i]:
+                    link.queue(frame)
+        self.stats.frames_sent += sent
+        for out in (*self.vehicle_links, self.shared_link, self.gcs_link):
+            if out is not None:
+                out.flush()

@@ -261,3 +261,93 @@ def build_message(
 
 def _clip16(x: float) -> int:
     return int(max(-32768, min(32767, round(x))))
+
+
+class HotRows:
+    """Per-tick field rows of the high-rate messages, computed vectorised for all vehicles.
+
+    Turning numpy rows into Python numbers is the expensive part at 250 vehicles x 50 Hz,
+    so it happens once per tick here and the per-vehicle work is one struct pack.
+    """
+
+    def __init__(self, snap: Snapshot, yaw_rad: FloatArray, max_range_m: float) -> None:
+        self.snap = snap
+        self.yaw_rad = yaw_rad
+        self.max_cm = int(max_range_m * 100)
+        self._lpn: list[list[float]] | None = None
+        self._gpi: list[list[int]] | None = None
+        self._att: list[list[float]] | None = None
+        self._obs: list[list[int]] | None = None
+
+    @property
+    def local_position_ned(self) -> list[list[float]]:
+        if self._lpn is None:
+            self._lpn = np.hstack([self.snap.local_ned_m, self.snap.local_velocity]).tolist()
+        return self._lpn
+
+    @property
+    def global_position_int(self) -> list[list[int]]:
+        if self._gpi is None:
+            s = self.snap
+            vel_cm = np.clip(np.rint(s.local_velocity * 100.0), -32768, 32767)
+            hdg = np.rint(np.degrees(self.yaw_rad) % 360.0 * 100.0) % 36000
+            cols = np.column_stack(
+                [
+                    np.rint(s.lat_deg * 1e7),
+                    np.rint(s.lon_deg * 1e7),
+                    np.rint(s.alt_m * 1000.0),
+                    np.rint((s.alt_m - s.home_alt_m) * 1000.0),
+                    vel_cm,
+                    hdg,
+                ]
+            )
+            self._gpi = cols.astype(np.int64).tolist()
+        return self._gpi
+
+    @property
+    def attitude(self) -> list[list[float]]:
+        if self._att is None:
+            a = self.snap.accel_ned
+            c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
+            forward = c * a[:, 0] + s * a[:, 1]
+            right = -s * a[:, 0] + c * a[:, 1]
+            # A multicopter tilts into its acceleration: small-angle attitude from it.
+            roll = np.arctan2(right, _GRAVITY)
+            pitch = -np.arctan2(forward, _GRAVITY)
+            yaw = (self.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+            self._att = np.column_stack([roll, pitch, yaw]).tolist()
+        return self._att
+
+    @property
+    def obstacle_distance(self) -> list[list[int]]:
+        if self._obs is None:
+            n = self.snap.local_ned_m.shape[0]
+            r = self.snap.ranges_m
+            if r is None:
+                self._obs = [[self.max_cm + 1] * 72] * n
+            else:
+                cm = np.where(np.isfinite(r), np.clip(np.rint(r * 100.0), 1, self.max_cm), self.max_cm + 1)
+                self._obs = cm.astype(np.int64).tolist()
+        return self._obs
+
+    def frame(self, name: str, i: int, enc: Encoder) -> bytes | None:
+        """The framed hot message, or None if ``name`` is not one of them."""
+        t_ms = self.snap.time_boot_ms
+        if name == "LOCAL_POSITION_NED":
+            return enc.local_position_ned(t_ms, *self.local_position_ned[i])
+        if name == "GLOBAL_POSITION_INT":
+            return enc.global_position_int(t_ms, *self.global_position_int[i])
+        if name == "ATTITUDE":
+            return enc.attitude(t_ms, *self.attitude[i])
+        if name == "OBSTACLE_DISTANCE":
+            # max_distance + 1 in a sector means "nothing within range" there.
+            return enc.obstacle_distance(
+                t_ms * 1000,
+                self.obstacle_distance[i],
+                10,
+                self.max_cm,
+                _S.MAV_DISTANCE_SENSOR_LASER,
+                5.0,
+                _S.MAV_FRAME_LOCAL_NED,
+            )
+        return None
