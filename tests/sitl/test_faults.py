@@ -1,0 +1,61 @@
+"""Injected faults: a silent link, motor failure, packet loss, GPS noise."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sitl_sim.config import FaultConfig
+from tests.sitl.client import fly_up
+from tests.sitl.conftest import Factory, config
+
+
+async def test_link_goes_silent_at_the_configured_time(make_sim: Factory) -> None:
+    cfg = config(vehicles=2, faults=(FaultConfig("link_silent", vehicle=2, at_s=2.0),))
+    sim, client = await make_sim(cfg)
+    await sim.advance(1.0)
+    assert client.of_type("HEARTBEAT", 2)
+    await sim.advance(1.5)
+    n2, n1 = len(client.of_type("LOCAL_POSITION_NED", 2)), len(client.of_type("LOCAL_POSITION_NED", 1))
+    await sim.advance(2.0)
+    assert len(client.of_type("LOCAL_POSITION_NED", 2)) == n2
+    assert len(client.of_type("LOCAL_POSITION_NED", 1)) > n1 + 15
+    # and it no longer hears commands
+    client.command(2, 400, 1, port=sim.vehicle_ports[1])
+    await sim.advance(0.5)
+    assert not sim.truth(2).armed
+
+
+async def test_motor_failure_in_flight_falls_and_crashes(make_sim: Factory) -> None:
+    sim, client = await make_sim(config(flavour="ardupilot"))
+    await fly_up(sim, client, 1, alt_m=8.0)
+    sim.fail_motors(1)
+    assert await sim.wait_until(lambda: sim.truth(1).crashed, 10.0)
+    assert sim.events[-1].cause == "ground"
+    await sim.advance(1.2)
+    assert client.last("HEARTBEAT", 1).system_status == 6
+    assert not client.last("SYS_STATUS", 1).onboard_control_sensors_health & 0x10000000
+
+
+async def test_packet_loss_drops_about_that_fraction(make_sim: Factory) -> None:
+    sim, client = await make_sim(config(vehicles=2, position_rate_hz=50.0))
+    sim.set_link_fault(2, loss_fraction=0.5)
+    start1, start2 = (
+        len(client.of_type("LOCAL_POSITION_NED", 1)),
+        len(client.of_type("LOCAL_POSITION_NED", 2)),
+    )
+    await sim.advance(10.0)
+    got1 = len(client.of_type("LOCAL_POSITION_NED", 1)) - start1
+    got2 = len(client.of_type("LOCAL_POSITION_NED", 2)) - start2
+    assert got1 >= 495
+    assert 0.35 * got1 < got2 < 0.65 * got1
+
+
+async def test_gps_noise_shows_in_reports_not_in_truth(make_sim: Factory) -> None:
+    cfg = config(position_rate_hz=50.0, faults=(FaultConfig("gps_noise", vehicle=1, std_m=0.5),))
+    sim, client = await make_sim(cfg)
+    start = len(client.of_type("LOCAL_POSITION_NED", 1))
+    await sim.advance(4.0)
+    xs = np.array([m.x for m in client.of_type("LOCAL_POSITION_NED", 1)[start:]])
+    assert len(xs) > 150
+    assert 0.35 < xs.std() < 0.65
+    assert sim.truth(1).position_ned_m == (0.0, 0.0, 0.0)
