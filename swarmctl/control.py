@@ -130,8 +130,8 @@ class TickTiming:
             "jitter_p50_s": pct(self.jitter_s, 50),
             "jitter_p99_s": pct(self.jitter_s, 99),
             "jitter_max_s": max(self.jitter_s, default=float("nan")),
-            "compute_wall_p50_s": pct(self.compute_s, 50),
-            "compute_wall_p99_s": pct(self.compute_s, 99),
+            "compute_p50_s": pct(self.compute_s, 50),
+            "compute_p99_s": pct(self.compute_s, 99),
             "overruns": float(self.overruns),
         }
 

@@ -152,6 +152,17 @@ class Flight:
             self.stop_reason = reason
         self._stop.set()
 
+    def command_vehicle(self, vehicle_id: str, action: str) -> None:
+        """An operator command for one vehicle: it leaves the flock and lands / holds / returns."""
+        fv = next((f for f in self.vehicles if f.spec.id == vehicle_id), None)
+        if fv is None:
+            raise ValueError(f"no vehicle {vehicle_id!r} in this mission")
+        mode: GenericMode = {"land": "land", "hold": "hold", "rtl": "return"}[action]  # type: ignore[assignment]
+        if fv.status in ("flocking", "streaming"):
+            fv.status = "done"
+            fv.reason = f"operator command {action}"
+        self._spawn(self._best_effort_mode(fv, mode))
+
     # ------------------------------------------------------------ the flight
 
     async def run(self) -> FlightReport:

@@ -122,6 +122,8 @@ class SitlProcess:
         self.proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "sitl_sim", str(self.path),
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
+            # Own session: a terminal Ctrl-C must not kill the vehicles before they land.
+            start_new_session=True,
         )  # fmt: skip
         ready = asyncio.get_running_loop().create_future()
         self._reader = asyncio.create_task(self._read(ready))

@@ -1,0 +1,226 @@
+"""``swarmctl fly mission.yaml [--sitl] [--summary PATH] [--no-view]``: fly a mission.
+
+Owns the wiring of one flight: the mission, the network and its clock, the
+optional bundled SITL (a subprocess), the flight recorder (.tlog tap and per-tick
+trace), the live view, the MQTT bridge (telemetry out, operator commands in),
+Ctrl-C handling (first: land/hold everyone and exit cleanly; second: exit at
+once) and the final summary on screen and as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import signal
+import sys
+from collections.abc import AsyncIterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from swarmctl.errors import LinkError, MissionError, UserError
+
+__all__ = ["add_arguments", "fly", "run"]
+
+log = logging.getLogger(__name__)
+
+_SNAPSHOT_HZ = 4.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission file (YAML); see docs/mission-format.md")
+    parser.add_argument(
+        "--sitl", action="store_true", help="start the bundled SITL for this mission and stop it after"
+    )
+    parser.add_argument("--summary", metavar="PATH", help="also write the flight summary JSON here")
+    parser.add_argument("--no-view", action="store_true", help="no live terminal view")
+    parser.add_argument(
+        "--stop-action",
+        choices=("land", "hold", "rtl"),
+        default=None,
+        help="what Ctrl-C does to airborne vehicles (default: the mission's end action)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log link and phase details")
+
+
+def run(args: argparse.Namespace) -> int:
+    from swarmctl.mission import load_mission
+
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    mission = load_mission(args.mission)
+    return asyncio.run(
+        fly(
+            mission,
+            sitl=args.sitl,
+            summary_path=Path(args.summary) if args.summary else None,
+            view=not args.no_view,
+            stop_action=args.stop_action,
+        )
+    )
+
+
+def _signing_key(mission: Any) -> bytes | None:
+    keys = {v.signing_key for v in mission.vehicles}
+    if len(keys) > 1:
+        raise MissionError("vehicles.signing_key_file", "all vehicles must share one signing key")
+    key: bytes | None = next(iter(keys))
+    return key
+
+
+@contextlib.asynccontextmanager
+async def _maybe_sitl(mission: Any, enabled: bool, work_dir: Path) -> AsyncIterator[None]:
+    if not enabled:
+        yield
+        return
+    from swarmctl.flight.sitl import SitlProcess, sitl_config
+
+    async with SitlProcess(sitl_config(mission), work_dir):
+        yield
+
+
+async def fly(
+    mission: Any,
+    *,
+    sitl: bool = False,
+    summary_path: Path | None = None,
+    view: bool = True,
+    stop_action: str | None = None,
+) -> int:
+    """Fly ``mission``; returns the exit code (0 = the flock reached the last waypoint)."""
+    from swarmctl.flight import Flight
+    from swarmctl.link.clock import ScaledClock
+    from swarmctl.link.network import Network
+    from swarmctl.telemetry.recorder import TlogWriter, TraceRecorder, flight_log_paths
+    from swarmctl.telemetry.summary import SummaryAccumulator
+    from swarmctl.telemetry.view import SwarmView
+
+    if sitl and mission.sitl is None:
+        raise MissionError("sitl", "this mission has no sitl section; --sitl needs one")
+    speed = mission.sitl.speedup if sitl and mission.sitl is not None else 1.0
+    clock = ScaledClock(speed)
+    started = datetime.now(UTC)
+    paths = flight_log_paths(mission.log, mission.name, started)
+    gs = mission.ground_station
+    net = Network(
+        clock=clock,
+        system_id=gs.system_id,
+        component_id=gs.component_id,
+        signing_key=_signing_key(mission),
+    )
+    tlog = TlogWriter(paths.tlog) if mission.log.tlog else None
+    if tlog is not None:
+        net.taps.append(tlog)
+    flight = Flight(mission, net, clock)
+    trace: TraceRecorder | None = None
+    if mission.log.trace:
+        trace = TraceRecorder(
+            [v.id for v in mission.vehicles],
+            obstacle_points_ne_m=flight.loop.known_obstacles_ne_m,
+            altitude_m=mission.altitude_m,
+        )
+        flight.loop.tick_hooks.append(trace)
+    summary = SummaryAccumulator(mission.name, started)
+    swarm_view = SwarmView(mission.name) if view else None
+    loop = asyncio.get_running_loop()
+    main_task = asyncio.current_task()
+    interrupts = 0
+
+    def on_sigint() -> None:
+        nonlocal interrupts
+        interrupts += 1
+        if interrupts == 1:
+            print(
+                "swarmctl fly: Ctrl-C: ending the flight "
+                f"({stop_action or mission.end} for every airborne vehicle); Ctrl-C again to quit now",
+                file=sys.stderr,
+            )
+            flight.request_stop(stop_action, reason="Ctrl-C")
+        elif main_task is not None:
+            main_task.cancel()
+
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGINT, on_sigint)
+
+    def publish(bridge: Any) -> None:
+        snap = flight.snapshot()
+        summary.observe(snap)
+        if swarm_view is not None:
+            swarm_view.update(snap)
+        if bridge is not None:
+            bridge.offer(snap)
+
+    async def snapshots(bridge: Any) -> None:
+        period = 1.0 / _SNAPSHOT_HZ
+        while True:
+            publish(bridge)
+            await clock.sleep(period)
+
+    def on_command(cmd: Any) -> None:
+        if cmd.action == "resume":
+            log.warning("operator command 'resume' is not supported by the controller; ignored")
+            return
+        if cmd.vehicle_id is None:
+            flight.request_stop(cmd.action, reason=f"operator command {cmd.action}")
+        else:
+            flight.command_vehicle(cmd.vehicle_id, cmd.action)
+
+    try:
+        async with contextlib.AsyncExitStack() as stack:
+            if swarm_view is not None:
+                stack.enter_context(swarm_view)
+            bridge = None
+            if mission.mqtt is not None:
+                from swarmctl.telemetry.mqtt import MqttBridge
+
+                bridge = await stack.enter_async_context(
+                    MqttBridge(
+                        mission.mqtt,
+                        [v.id for v in mission.vehicles],
+                        mission_name=mission.name,
+                        on_command=on_command,
+                    )
+                )
+            await stack.enter_async_context(_maybe_sitl(mission, sitl, paths.tlog.parent))
+            await stack.enter_async_context(net)
+            snap_task = asyncio.create_task(snapshots(bridge), name="snapshots")
+            try:
+                report = await flight.run()
+            finally:
+                snap_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await snap_task
+            publish(bridge)
+    except asyncio.CancelledError:
+        print("swarmctl fly: interrupted twice; exiting without waiting for vehicles", file=sys.stderr)
+        return 130
+    except LinkError as err:
+        raise UserError(str(err)) from None
+    finally:
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.remove_signal_handler(signal.SIGINT)
+        if tlog is not None:
+            tlog.close()
+
+    notes = tuple(report.problems) + ((f"stopped: {report.stop_reason}",) if report.stop_reason else ())
+    result = summary.finish(
+        duration_s=report.duration_s,
+        mean_compactness_m=report.mean_compactness_m,
+        min_separation_m=report.min_separation_m,
+        waypoints_reached=report.waypoints_reached,
+        timing=report.timing,
+        notes=notes,
+        vehicle_notes={v.vehicle_id: v.reason for v in report.vehicles if v.reason},
+    )
+    print(result.text())
+    if summary_path is not None:
+        result.write_json(summary_path)
+    if mission.log.summary:
+        result.write_json(paths.summary)
+    if trace is not None and len(trace):
+        trace.save(paths.trace)
+    return 0 if report.completed else 1
