@@ -78,14 +78,7 @@ def _config(n: int, base_port: int, rate_hz: float) -> SimConfig:
     )
 
 
-async def _run_once(n: int, seconds: float, rate_hz: float, base_port: int) -> dict[str, float]:
-    receiver = subprocess.Popen(
-        [sys.executable, "-c", RECEIVER, str(base_port), str(n), str(seconds)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    assert receiver.stdout is not None
-    assert receiver.stdout.readline().strip() == "ready"
+async def _measure(n: int, seconds: float, rate_hz: float, base_port: int) -> tuple[float, ...]:
     sim = Simulator(_config(n, base_port, rate_hz))
     # Everyone armed and hovering at 5 m, so the autopilot paths run too.
     for ap in sim.autopilots:
@@ -97,13 +90,24 @@ async def _run_once(n: int, seconds: float, rate_hz: float, base_port: int) -> d
         ap._set_behaviour(ap.profile.behaviour_after_takeoff)
     async with sim:
         await asyncio.sleep(1.0)  # warm-up
-        wall0, cpu0, sim0, busy0 = time.monotonic(), time.process_time(), sim.time_s, sim.stats.busy_s
+        wall0, cpu0 = time.monotonic(), time.process_time()
+        sim0, busy0 = sim.time_s, sim.stats.busy_s
         await asyncio.sleep(seconds)
         wall = time.monotonic() - wall0
         cpu = time.process_time() - cpu0
-        sim_s = sim.time_s - sim0
-        busy = sim.stats.busy_s - busy0
-        out, _ = receiver.communicate(timeout=seconds + 30)
+        return sim.time_s - sim0, wall, cpu, sim.stats.busy_s - busy0
+
+
+def _run_once(n: int, seconds: float, rate_hz: float, base_port: int) -> dict[str, float]:
+    receiver = subprocess.Popen(
+        [sys.executable, "-c", RECEIVER, str(base_port), str(n), str(seconds)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert receiver.stdout is not None
+    assert receiver.stdout.readline().strip() == "ready"
+    sim_s, wall, cpu, busy = asyncio.run(_measure(n, seconds, rate_hz, base_port))
+    out, _ = receiver.communicate(timeout=seconds + 30)
     counts = json.loads(out.strip().splitlines()[-1])
     lpn = [c / counts["seconds"] for c in counts["lpn"]]
     gpi = [c / counts["seconds"] for c in counts["gpi"]]
@@ -132,7 +136,7 @@ def main() -> int:
         f"{'GPI Hz med':>11} {'CPU share':>10} {'step share':>11}"
     )
     for n in (int(x) for x in args.vehicles.split(",")):
-        runs = [asyncio.run(_run_once(n, args.seconds, args.rate, args.base_port)) for _ in range(args.runs)]
+        runs = [_run_once(n, args.seconds, args.rate, args.base_port) for _ in range(args.runs)]
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
         results[n] = med
         print(
