@@ -16,7 +16,6 @@ import logging
 import signal
 import sys
 from collections.abc import AsyncIterator
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -95,16 +94,12 @@ async def fly(
     from swarmctl.flight import Flight
     from swarmctl.link.clock import ScaledClock
     from swarmctl.link.network import Network
-    from swarmctl.telemetry.recorder import TlogWriter, TraceRecorder, flight_log_paths
-    from swarmctl.telemetry.summary import SummaryAccumulator
-    from swarmctl.telemetry.view import SwarmView
+    from swarmctl.telemetry.session import FlightTelemetry
 
     if sitl and mission.sitl is None:
         raise MissionError("sitl", "this mission has no sitl section; --sitl needs one")
     speed = mission.sitl.speedup if sitl and mission.sitl is not None else 1.0
     clock = ScaledClock(speed)
-    started = datetime.now(UTC)
-    paths = flight_log_paths(mission.log, mission.name, started)
     gs = mission.ground_station
     net = Network(
         clock=clock,
@@ -112,20 +107,7 @@ async def fly(
         component_id=gs.component_id,
         signing_key=_signing_key(mission),
     )
-    tlog = TlogWriter(paths.tlog) if mission.log.tlog else None
-    if tlog is not None:
-        net.taps.append(tlog)
     flight = Flight(mission, net, clock)
-    trace: TraceRecorder | None = None
-    if mission.log.trace:
-        trace = TraceRecorder(
-            [v.id for v in mission.vehicles],
-            obstacle_points_ne_m=flight.loop.known_obstacles_ne_m,
-            altitude_m=mission.altitude_m,
-        )
-        flight.loop.tick_hooks.append(trace)
-    summary = SummaryAccumulator(mission.name, started)
-    swarm_view = SwarmView(mission.name) if view else None
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
     interrupts = 0
@@ -146,55 +128,49 @@ async def fly(
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGINT, on_sigint)
 
-    def publish(bridge: Any) -> None:
-        snap = flight.snapshot()
-        summary.observe(snap)
-        if swarm_view is not None:
-            swarm_view.update(snap)
-        if bridge is not None:
-            bridge.offer(snap)
+    def on_command(cmd: Any) -> None:
+        try:
+            if cmd.action == "resume":
+                log.warning("operator command 'resume' is not supported by the controller; ignored")
+            elif cmd.vehicle_id is None:
+                flight.request_stop(cmd.action, reason=f"operator command {cmd.action}")
+            else:
+                flight.command_vehicle(cmd.vehicle_id, cmd.action)
+        except ValueError as err:
+            log.warning("operator command %s: %s", cmd.to_dict(), err)
 
-    async def snapshots(bridge: Any) -> None:
+    async def snapshots(telemetry: FlightTelemetry) -> None:
         period = 1.0 / _SNAPSHOT_HZ
         while True:
-            publish(bridge)
+            telemetry.update(flight.snapshot())
+            for cmd in telemetry.commands():
+                on_command(cmd)
             await clock.sleep(period)
 
-    def on_command(cmd: Any) -> None:
-        if cmd.action == "resume":
-            log.warning("operator command 'resume' is not supported by the controller; ignored")
-            return
-        if cmd.vehicle_id is None:
-            flight.request_stop(cmd.action, reason=f"operator command {cmd.action}")
-        else:
-            flight.command_vehicle(cmd.vehicle_id, cmd.action)
-
     try:
-        async with contextlib.AsyncExitStack() as stack:
-            if swarm_view is not None:
-                stack.enter_context(swarm_view)
-            bridge = None
-            if mission.mqtt is not None:
-                from swarmctl.telemetry.mqtt import MqttBridge
-
-                bridge = await stack.enter_async_context(
-                    MqttBridge(
-                        mission.mqtt,
-                        [v.id for v in mission.vehicles],
-                        mission_name=mission.name,
-                        on_command=on_command,
-                    )
-                )
-            await stack.enter_async_context(_maybe_sitl(mission, sitl, paths.tlog.parent))
-            await stack.enter_async_context(net)
-            snap_task = asyncio.create_task(snapshots(bridge), name="snapshots")
-            try:
-                report = await flight.run()
-            finally:
-                snap_task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await snap_task
-            publish(bridge)
+        async with FlightTelemetry(mission, summary_path=summary_path, view=view) as telemetry:
+            telemetry.attach(network=net, loop=flight.loop)
+            async with _maybe_sitl(mission, sitl, telemetry.paths.tlog.parent), net:
+                snap_task = asyncio.create_task(snapshots(telemetry), name="snapshots")
+                try:
+                    report = await flight.run()
+                finally:
+                    snap_task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await snap_task
+            telemetry.update(flight.snapshot())
+            notes = tuple(report.problems)
+            if report.stop_reason:
+                notes += (f"stopped: {report.stop_reason}",)
+            telemetry.finish(
+                duration_s=report.duration_s,
+                mean_compactness_m=report.mean_compactness_m,
+                min_separation_m=report.min_separation_m,
+                waypoints_reached=report.waypoints_reached,
+                timing=report.timing,
+                notes=notes,
+                vehicle_notes={v.vehicle_id: v.reason for v in report.vehicles if v.reason},
+            )
     except asyncio.CancelledError:
         print("swarmctl fly: interrupted twice; exiting without waiting for vehicles", file=sys.stderr)
         return 130
@@ -203,24 +179,4 @@ async def fly(
     finally:
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
-        if tlog is not None:
-            tlog.close()
-
-    notes = tuple(report.problems) + ((f"stopped: {report.stop_reason}",) if report.stop_reason else ())
-    result = summary.finish(
-        duration_s=report.duration_s,
-        mean_compactness_m=report.mean_compactness_m,
-        min_separation_m=report.min_separation_m,
-        waypoints_reached=report.waypoints_reached,
-        timing=report.timing,
-        notes=notes,
-        vehicle_notes={v.vehicle_id: v.reason for v in report.vehicles if v.reason},
-    )
-    print(result.text())
-    if summary_path is not None:
-        result.write_json(summary_path)
-    if mission.log.summary:
-        result.write_json(paths.summary)
-    if trace is not None and len(trace):
-        trace.save(paths.trace)
     return 0 if report.completed else 1
