@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import hashlib
 import json
 import statistics
 import subprocess
@@ -67,7 +68,7 @@ print(json.dumps({"lpn": counts, "gpi": glob, "seconds": seconds}), flush=True)
 """
 
 
-def _config(n: int, base_port: int, rate_hz: float) -> SimConfig:
+def _config(n: int, base_port: int, rate_hz: float, signing: bool = False) -> SimConfig:
     starts = layout_positions("grid", n, 5.0)
     vehicles = tuple(VehicleConfig(i + 1, "px4", starts[i]) for i in range(n))
     return SimConfig(
@@ -75,11 +76,14 @@ def _config(n: int, base_port: int, rate_hz: float) -> SimConfig:
         ports=PortsConfig(base_port=base_port),
         position_rate_hz=rate_hz,
         range_sensor_rate_hz=10.0,
+        signing_key=hashlib.sha256(b"bench").digest() if signing else None,
     )
 
 
-async def _measure(n: int, seconds: float, rate_hz: float, base_port: int) -> tuple[float, ...]:
-    sim = Simulator(_config(n, base_port, rate_hz))
+async def _measure(
+    n: int, seconds: float, rate_hz: float, base_port: int, signing: bool
+) -> tuple[float, ...]:
+    sim = Simulator(_config(n, base_port, rate_hz, signing))
     # Everyone armed and hovering at 5 m, so the autopilot paths run too.
     for ap in sim.autopilots:
         ap.armed = True
@@ -98,7 +102,9 @@ async def _measure(n: int, seconds: float, rate_hz: float, base_port: int) -> tu
         return sim.time_s - sim0, wall, cpu, sim.stats.busy_s - busy0
 
 
-def _run_once(n: int, seconds: float, rate_hz: float, base_port: int) -> dict[str, float]:
+def _run_once(
+    n: int, seconds: float, rate_hz: float, base_port: int, signing: bool = False
+) -> dict[str, float]:
     receiver = subprocess.Popen(
         [sys.executable, "-c", RECEIVER, str(base_port), str(n), str(seconds)],
         stdout=subprocess.PIPE,
@@ -106,7 +112,7 @@ def _run_once(n: int, seconds: float, rate_hz: float, base_port: int) -> dict[st
     )
     assert receiver.stdout is not None
     assert receiver.stdout.readline().strip() == "ready"
-    sim_s, wall, cpu, busy = asyncio.run(_measure(n, seconds, rate_hz, base_port))
+    sim_s, wall, cpu, busy = asyncio.run(_measure(n, seconds, rate_hz, base_port, signing))
     out, _ = receiver.communicate(timeout=seconds + 30)
     counts = json.loads(out.strip().splitlines()[-1])
     lpn = [c / counts["seconds"] for c in counts["lpn"]]
@@ -121,6 +127,33 @@ def _run_once(n: int, seconds: float, rate_hz: float, base_port: int) -> dict[st
     }
 
 
+def _codec_bench(count: int = 20000) -> None:
+    """Microseconds per LOCAL_POSITION_NED frame: pymavlink's generic pack vs our packer."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl_sim.codec import Encoder
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc = Encoder(1)
+    t = time.perf_counter()
+    for k in range(count):
+        mavlink.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3).pack(mav)
+    generic = (time.perf_counter() - t) / count * 1e6
+    t = time.perf_counter()
+    for k in range(count):
+        enc.local_position_ned(k, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3)
+    fast = (time.perf_counter() - t) / count * 1e6
+    signer = Encoder(1, signing_key=bytes(32))
+    t = time.perf_counter()
+    for k in range(count):
+        signer.local_position_ned(k, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3)
+    signed = (time.perf_counter() - t) / count * 1e6
+    print(
+        f"LOCAL_POSITION_NED frame: pymavlink pack {generic:.2f} us, sitl_sim packer "
+        f"{fast:.2f} us, signed {signed:.2f} us"
+    )
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--vehicles", default="50,100,250", help="comma list of fleet sizes")
@@ -128,15 +161,17 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--rate", type=float, default=50.0, help="position telemetry Hz per vehicle")
     p.add_argument("--base-port", type=int, default=31000)
+    p.add_argument("--signing", action="store_true", help="MAVLink 2 signing on")
     p.add_argument("--json", type=Path, help="also write the results here")
     args = p.parse_args()
+    _codec_bench()
     results: dict[int, dict[str, float]] = {}
     print(
         f"{'N':>5} {'RT factor':>10} {'LPN Hz med':>11} {'LPN Hz min':>11} "
         f"{'GPI Hz med':>11} {'CPU share':>10} {'step share':>11}"
     )
     for n in (int(x) for x in args.vehicles.split(",")):
-        runs = [_run_once(n, args.seconds, args.rate, args.base_port) for _ in range(args.runs)]
+        runs = [_run_once(n, args.seconds, args.rate, args.base_port, args.signing) for _ in range(args.runs)]
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
         results[n] = med
         print(
