@@ -68,6 +68,9 @@ print(json.dumps({"lpn": counts, "gpi": glob, "seconds": seconds}), flush=True)
 """
 
 
+SIM_RATE_HZ = [50.0]  # set from --sim-rate
+
+
 def _config(n: int, base_port: int, rate_hz: float, signing: bool = False) -> SimConfig:
     starts = layout_positions("grid", n, 5.0)
     vehicles = tuple(VehicleConfig(i + 1, "px4", starts[i]) for i in range(n))
@@ -76,6 +79,7 @@ def _config(n: int, base_port: int, rate_hz: float, signing: bool = False) -> Si
         ports=PortsConfig(base_port=base_port),
         position_rate_hz=rate_hz,
         range_sensor_rate_hz=10.0,
+        sim_rate_hz=SIM_RATE_HZ[0],
         signing_key=hashlib.sha256(b"bench").digest() if signing else None,
     )
 
@@ -162,8 +166,10 @@ def main() -> int:
     p.add_argument("--rate", type=float, default=50.0, help="position telemetry Hz per vehicle")
     p.add_argument("--base-port", type=int, default=31000)
     p.add_argument("--signing", action="store_true", help="MAVLink 2 signing on")
+    p.add_argument("--sim-rate", type=float, default=50.0, help="world steps per second")
     p.add_argument("--json", type=Path, help="also write the results here")
     args = p.parse_args()
+    SIM_RATE_HZ[0] = args.sim_rate
     _codec_bench()
     results: dict[int, dict[str, float]] = {}
     print(
