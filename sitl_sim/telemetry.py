@@ -85,7 +85,7 @@ def heartbeat(ap: Autopilot) -> Any:
         base |= _S.MAV_MODE_FLAG_SAFETY_ARMED
     if ap.crashed or ap.motor_failed:
         state = _S.MAV_STATE_EMERGENCY
-    elif ap.fence_breached or (ap.setpoint_timed_out and ap.armed):
+    elif ap.fence_breached and ap.armed:
         state = _S.MAV_STATE_CRITICAL
     elif ap.armed:
         state = _S.MAV_STATE_ACTIVE
