@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 
 from sitl_sim.config import FaultConfig
@@ -59,3 +61,19 @@ async def test_gps_noise_shows_in_reports_not_in_truth(make_sim: Factory) -> Non
     assert len(xs) > 150
     assert 0.35 < xs.std() < 0.65
     assert sim.truth(1).position_ned_m == (0.0, 0.0, 0.0)
+
+
+async def test_latency_holds_traffic_back(make_sim: Factory) -> None:
+    sim, client = await make_sim(config(vehicles=1))
+    # 1 s each way (wall time scaled by 1/speedup; unpaced sims use speedup 1)
+    sim.set_link_fault(1, latency_ms=1000.0)
+    client.command(1, 400, 1)
+    await sim.advance(0.2)
+    assert not sim.truth(1).armed  # still in flight to the vehicle
+    await asyncio.sleep(1.2)
+    await sim.advance(0.1)
+    assert sim.truth(1).armed
+    assert not [m for m in client.of_type("COMMAND_ACK") if m.command == 400]  # ack on its way back
+    await asyncio.sleep(1.2)
+    await sim.advance(0.1)
+    assert [m.result for m in client.of_type("COMMAND_ACK") if m.command == 400] == [0]
