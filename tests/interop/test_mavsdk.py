@@ -87,3 +87,27 @@ async def test_mavsdk_arms_takes_off_flies_offboard_lands_and_disarms(flavour: s
             truth = sim.truth(1)
             assert not truth.armed and truth.position_ned_m[2] == 0.0
             assert not truth.crashed
+
+
+async def test_mavsdk_sees_every_system_on_a_shared_port() -> None:
+    port = free_udp_port()
+    cfg = SimConfig(
+        vehicles=tuple(VehicleConfig(i + 1, "px4", (0.0, 5.0 * i, 0.0)) for i in range(3)),
+        ports=PortsConfig(base_port=0, shared_port=port),
+        speedup=SPEEDUP,
+    )
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            for _ in range(100):
+                systems = await mavsdk.get_systems()
+                if len(systems) == 3:
+                    break
+                await asyncio.sleep(0.05)
+            ids = sorted([await s.get_system_id() for s in systems])
+            assert ids == [1, 2, 3]
+            # arming one of them through the shared link arms that one only
+            by_id = {await s.get_system_id(): s for s in systems}
+            await ActionAsync(by_id[2]).arm()
+            assert [sim.truth(i).armed for i in (1, 2, 3)] == [False, True, False]
