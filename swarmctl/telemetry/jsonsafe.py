@@ -33,5 +33,9 @@ def clean(value: Any) -> Any:
 
 
 def dumps(value: Any, *, indent: int | None = None) -> str:
-    return json.dumps(clean(value), allow_nan=False, indent=indent, separators=(
-        (",", ":") if indent is None else (",", ": ")))
+    separators = (",", ":") if indent is None else (",", ": ")
+    try:
+        # fast path: plain finite data needs no copy (telemetry encodes hundreds per second)
+        return json.dumps(value, allow_nan=False, indent=indent, separators=separators)
+    except (ValueError, TypeError):
+        return json.dumps(clean(value), allow_nan=False, indent=indent, separators=separators)

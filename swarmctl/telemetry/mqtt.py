@@ -31,13 +31,15 @@ from typing import Any
 import aiomqtt
 
 from swarmctl.mission.schema import MqttSpec
-from swarmctl.state import SwarmSnapshot
+from swarmctl.state import SwarmSnapshot, VehicleSnapshot
 from swarmctl.telemetry.commands import CommandError, OperatorCommand, parse_command
 from swarmctl.telemetry.jsonsafe import dumps
 
 __all__ = ["BridgeStats", "MqttBridge", "Topics"]
 
 log = logging.getLogger(__name__)
+
+_YIELD_EVERY = 4  # vehicle messages published between event-loop yields
 
 
 @dataclass(frozen=True)
@@ -236,10 +238,13 @@ class MqttBridge:
     async def _publish_snapshot(self, client: aiomqtt.Client, snap: SwarmSnapshot) -> None:
         qos = self.spec.qos
         await client.publish(self.topics.swarm_state, swarm_payload(snap), qos=qos)
-        for v in snap.vehicles:
-            body = v.to_dict()
-            body["time_s"] = snap.time_s
-            await client.publish(self.topics.vehicle_state(v.vehicle_id), dumps(body), qos=qos)
+        for k, v in enumerate(snap.vehicles):
+            await client.publish(self.topics.vehicle_state(v.vehicle_id),
+                                 vehicle_payload(v, snap.time_s), qos=qos)
+            if k % _YIELD_EVERY == _YIELD_EVERY - 1:
+                # a QoS 0 publish completes without suspending: without this, 250 vehicles
+                # would hold the event loop (and the control tick) for tens of milliseconds
+                await asyncio.sleep(0)
         self.stats.published += 1
         self.stats.messages += 1 + len(snap.vehicles)
 
@@ -288,6 +293,28 @@ class MqttBridge:
         log.warning("MQTT command on %s rejected: %s", topic, reason)
         body = {"topic": topic, "error": reason, "id": request_id}
         await client.publish(self.topics.command_error, dumps(body), qos=1)
+
+
+def vehicle_payload(v: VehicleSnapshot, time_s: float) -> str:
+    """``<prefix>/vehicles/<id>/state``; built by hand because dataclasses.asdict is slow."""
+    return dumps({
+        "vehicle_id": v.vehicle_id,
+        "system_id": v.system_id,
+        "phase": v.phase,
+        "mode": v.mode,
+        "armed": v.armed,
+        "position_ned_m": list(v.position_ned_m),
+        "velocity_ned_m_s": list(v.velocity_ned_m_s),
+        "speed_m_s": v.speed_m_s,
+        "neighbour_count": v.neighbour_count,
+        "link_quality": v.link_quality,
+        "heartbeat_age_s": v.heartbeat_age_s,
+        "stale": v.stale,
+        "lost": v.lost,
+        "crashed": v.crashed,
+        "arrived": v.arrived,
+        "time_s": time_s,
+    })
 
 
 def swarm_payload(snap: SwarmSnapshot) -> str:

@@ -1,10 +1,10 @@
 """The end-of-flight summary: per-vehicle outcomes and swarm figures, on screen and as JSON.
 
-:class:`SummaryAccumulator` watches the stream of snapshots (cheap, O(N^2) only
-over flying vehicles for the separation) and :meth:`SummaryAccumulator.finish`
+:class:`SummaryAccumulator` watches the stream of snapshots (cheap: the separation
+is a nearest-neighbour query over the flying vehicles) and :meth:`SummaryAccumulator.finish`
 builds a :class:`FlightSummary`: arrivals, crashed and lost vehicles (flags are
 sticky: a vehicle lost once is reported lost, with when), mean compactness, the
-minimum separation between flying vehicles, duration, waypoints reached and,
+minimum separation between flying vehicles (k-d tree), duration, waypoints reached and,
 when given, the control loop's tick timing. The controller may pass its own
 per-tick figures (it sees every tick; the accumulator may see fewer).
 """
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from swarmctl.errors import UserError
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
@@ -186,9 +187,9 @@ class SummaryAccumulator:
                 self._compactness_sum_m += snap.compactness_m
                 self._compactness_count += 1
             pos = np.array([v.position_ned_m for v in flying], dtype=np.float64)
-            gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-            np.fill_diagonal(gaps, np.inf)
-            self._min_separation_m = min(self._min_separation_m, float(gaps.min()))
+            # nearest-neighbour distances by k-d tree: O(N log N), not O(N^2), at 250 vehicles
+            nearest, _ = cKDTree(pos).query(pos, k=2)
+            self._min_separation_m = min(self._min_separation_m, float(nearest[:, 1].min()))
         # waypoint_index k means waypoints 0..k-1 were reached; the controller leaves it on
         # the last one and marks vehicles arrived when the flock's centre reaches that
         reached = snap.waypoint_count if self._arrived else snap.waypoint_index

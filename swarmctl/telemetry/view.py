@@ -1,6 +1,6 @@
 """The live terminal view of a flight, rendering :class:`~swarmctl.state.SwarmSnapshot`.
 
-On a terminal: a rich table redrawn in place (per vehicle: phase, mode, position,
+On a terminal: a fixed-width table redrawn in place (rich ``Live``) (per vehicle: phase, mode, position,
 altitude, speed, neighbours, link quality, heartbeat age, flags; swarm:
 elapsed, phase, waypoint, compactness, counts). Vehicles in trouble (crashed,
 lost, stale) are listed first, and rows are capped to the terminal height so
@@ -18,9 +18,8 @@ import sys
 from types import TracebackType
 from typing import IO
 
-from rich.console import Console, Group
+from rich.console import Console
 from rich.live import Live
-from rich.table import Table
 from rich.text import Text
 
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
@@ -65,35 +64,49 @@ def plain_line(snap: SwarmSnapshot, mission_name: str = "") -> str:
             f"compactness {snap.compactness_m:.1f} m  {_counts(snap)}  [{phase_text}]")
 
 
-def render(snap: SwarmSnapshot, mission_name: str = "", max_rows: int = 40) -> Group:
-    """The rich renderable: a header line and the per-vehicle table (trouble first)."""
-    header = Text.assemble(
-        (f"{mission_name}  " if mission_name else "", "bold"),
-        f"elapsed {snap.elapsed_s:.1f} s   phase {snap.phase or '-'}   "
-        f"waypoint {_waypoint(snap)}   compactness {snap.compactness_m:.1f} m   ",
-        (_counts(snap), "bold"),
-    )
-    table = Table(box=None, pad_edge=False, header_style="bold")
-    for name, justify in (("vehicle", "left"), ("sys", "right"), ("phase", "left"),
-                          ("mode", "left"), ("arm", "left"), ("north m", "right"),
-                          ("east m", "right"), ("alt m", "right"), ("speed m/s", "right"),
-                          ("nbrs", "right"), ("link", "right"), ("hb s", "right"),
-                          ("flags", "left")):
-        table.add_column(name, justify=justify)  # type: ignore[arg-type]
+# (title, width, right-aligned); the vehicle column's width follows the longest id
+_COLUMNS = (("sys", 4, True), ("phase", 9, False), ("mode", 10, False), ("arm", 3, False),
+            ("north m", 8, True), ("east m", 8, True), ("alt m", 6, True),
+            ("speed m/s", 9, True), ("nbrs", 4, True), ("link", 5, True), ("hb s", 5, True),
+            ("flags", 0, False))
+
+
+def _row(cells: tuple[str, ...], id_width: int) -> str:
+    parts = [cells[0].ljust(id_width)]
+    for (_, width, right), cell in zip(_COLUMNS, cells[1:], strict=True):
+        w = max(width, len(cell))
+        parts.append(cell.rjust(w) if right else cell.ljust(w))
+    return "  ".join(parts).rstrip()
+
+
+def render(snap: SwarmSnapshot, mission_name: str = "", max_rows: int = 40) -> Text:
+    """The live view: a header line and one fixed-width line per vehicle (trouble first).
+
+    Plain formatted lines in one Text, not a rich Table: a Table measures every cell
+    and costs about 1 ms per row to draw, which would stall the control loop.
+    """
+    out = Text(no_wrap=True, overflow="ellipsis")
+    if mission_name:
+        out.append(f"{mission_name}  ", style="bold")
+    out.append(f"elapsed {snap.elapsed_s:.1f} s   phase {snap.phase or '-'}   "
+               f"waypoint {_waypoint(snap)}   compactness {snap.compactness_m:.1f} m   ")
+    out.append(_counts(snap) + "\n", style="bold")
     ordered = sorted(snap.vehicles, key=lambda v: (_trouble_rank(v), v.system_id))
-    for v in ordered[:max_rows]:
+    shown = ordered[:max_rows]
+    id_width = max([len("vehicle")] + [len(v.vehicle_id) for v in shown])
+    out.append(_row(("vehicle", *(c[0] for c in _COLUMNS)), id_width) + "\n", style="bold")
+    for v in shown:
         n, e, d = v.position_ned_m
+        cells = (v.vehicle_id, str(v.system_id), v.phase, v.mode, "yes" if v.armed else "no",
+                 f"{n:.1f}", f"{e:.1f}", f"{-d:.1f}", f"{v.speed_m_s:.1f}",
+                 str(v.neighbour_count), f"{100 * v.link_quality:.0f}%",
+                 f"{v.heartbeat_age_s:.1f}", vehicle_flags(v))
         style = "red" if v.crashed or v.lost else "yellow" if v.stale else ""
-        table.add_row(
-            v.vehicle_id, str(v.system_id), v.phase, v.mode, "yes" if v.armed else "no",
-            f"{n:.1f}", f"{e:.1f}", f"{-d:.1f}", f"{v.speed_m_s:.1f}", str(v.neighbour_count),
-            f"{100 * v.link_quality:.0f}%", f"{v.heartbeat_age_s:.1f}", vehicle_flags(v),
-            style=style,
-        )
-    parts: list[Text | Table] = [header, table]
+        out.append(_row(cells, id_width) + "\n", style=style)
     if len(ordered) > max_rows:
-        parts.append(Text(f"... and {len(ordered) - max_rows} more vehicles", style="dim"))
-    return Group(*parts)
+        out.append(f"... and {len(ordered) - max_rows} more vehicles\n", style="dim")
+    out.rstrip()
+    return out
 
 
 class SwarmView:
@@ -155,7 +168,7 @@ class SwarmView:
             self.console.print(plain_line(snap, self.mission_name), markup=False,
                                highlight=False, soft_wrap=True)
 
-    def _renderable(self, snap: SwarmSnapshot) -> Group:
+    def _renderable(self, snap: SwarmSnapshot) -> Text:
         # leave room for the header, column titles and the "more" line
         rows = max(5, self.console.size.height - 4)
         return render(snap, self.mission_name, max_rows=rows)

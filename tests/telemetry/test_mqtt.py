@@ -283,3 +283,14 @@ async def test_close_returns_when_no_broker_ever_answers() -> None:
     async with bridge:
         await wait_until(lambda: bridge.stats.connect_failures >= 1)
     assert bridge.stats.connects == 0
+
+
+def test_vehicle_payload_has_every_snapshot_field() -> None:
+    from dataclasses import fields
+
+    from swarmctl.telemetry.mqtt import vehicle_payload
+
+    v = snapshot(1.0).vehicles[0]
+    body = json.loads(vehicle_payload(v, 1.0))
+    assert set(body) == {f.name for f in fields(VehicleSnapshot)} | {"speed_m_s", "time_s"}
+    assert body == {**json.loads(json.dumps(v.to_dict())), "time_s": 1.0}
