@@ -1,4 +1,5 @@
-"""Mission files: the schema (``schema``), validation (``parse``) and file loading (``load``).
+"""Mission files: the schema (``schema``), validation (``parse`` for the top level and small
+sections, ``vehicles``, ``sitl``, ``checks`` across sections) and file loading (``load``).
 
 ``load_mission(path) -> Mission`` reads and validates a YAML mission;
 ``parse_mission(dict, source) -> Mission`` validates an already-parsed document.

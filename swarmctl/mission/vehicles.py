@@ -1,0 +1,210 @@
+"""The ``vehicles`` section: connection URLs, ``count`` templates, signing keys, and the
+identity rules between vehicles (unique ids and system ids, one URL per bound port).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, cast
+
+from swarmctl.mission._reader import Section, describe, fail
+from swarmctl.mission.schema import AUTOPILOTS, LinkUrl, VehicleSpec
+
+__all__ = ["DEFAULT_SERIAL_BAUD", "parse_link_url", "parse_vehicles"]
+
+DEFAULT_SERIAL_BAUD = 57600
+
+_HOST_PORT = re.compile(r"^(?P<host>\[[0-9a-fA-F:]+\]|[^:/\s]*):(?P<port>\d+)$")
+_SCHEME_ALIASES = {"udp": "udpin", "tcpout": "tcp"}
+
+
+def parse_link_url(text: Any, field: str = "url", source: str | None = None) -> LinkUrl:
+    """Parse ``udpin://host:port``, ``udpout://``, ``tcp://``, ``tcpin://``, ``serial:///dev/x:baud``."""
+    if not isinstance(text, str):
+        fail(field, f"expected a URL string, got {describe(text)}", source)
+    scheme, sep, rest = text.strip().partition("://")
+    scheme = _SCHEME_ALIASES.get(scheme.lower(), scheme.lower())
+    if not sep or scheme not in ("udpin", "udpout", "tcp", "tcpin", "serial"):
+        fail(
+            field,
+            f"expected udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT, tcpin://HOST:PORT "
+            f"or serial:///dev/DEVICE[:BAUD], got {text!r}",
+            source,
+        )
+    if scheme == "serial":
+        device, baud = rest, DEFAULT_SERIAL_BAUD
+        head, colon, tail = rest.rpartition(":")
+        if colon and tail.isdigit():
+            device, baud = head, int(tail)
+        if not device:
+            fail(field, f"serial URL needs a device, e.g. serial:///dev/ttyUSB0:57600, got {text!r}",
+                 source)
+        if baud <= 0:
+            fail(field, f"baud rate must be positive, got {baud}", source)
+        return LinkUrl("serial", f"serial://{device}:{baud}", device=device, baud=baud)
+    match = _HOST_PORT.match(rest)
+    if match is None:
+        fail(field, f"expected {scheme}://HOST:PORT, got {text!r}", source)
+    host = match["host"].strip("[]").lower()
+    port = int(match["port"])
+    if not host:
+        if scheme in ("udpin", "tcpin"):
+            host = "0.0.0.0"
+        else:
+            fail(field, f"{scheme} needs a host to send to, got {text!r}", source)
+    if not 1 <= port <= 65535:
+        fail(field, f"port must be in 1..65535, got {port}", source)
+    shown = f"[{host}]" if ":" in host else host
+    return LinkUrl(cast(Any, scheme), f"{scheme}://{shown}:{port}", host=host, port=port)
+
+
+_PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
+
+
+def _expand(template: str, field: str, src: str | None, values: Mapping[str, int]) -> str:
+    for name in _PLACEHOLDER.findall(template):
+        if name not in values:
+            known = ", ".join("{" + k + "}" for k in values)
+            fail(field, f"unknown placeholder {{{name}}} (use {known})", src)
+    return template.format(**values)
+
+
+def parse_vehicles(
+    entries: Sequence[Any],
+    src: str | None,
+    base_dir: Path,
+    default_autopilot: str,
+    altitude_m: float,
+) -> tuple[tuple[VehicleSpec, ...], tuple[int, ...]]:
+    """The vehicles, and for each the index of the list entry it came from (``count``)."""
+    if not entries:
+        fail("vehicles", "at least one vehicle is required", src)
+    out: list[VehicleSpec] = []
+    entry_of: list[int] = []
+    for index, entry in enumerate(entries):
+        path = f"vehicles[{index}]"
+        sec = Section(entry, path, src)
+        count = sec.integer("count", 1, minimum=1, maximum=1000)
+        id_template = sec.string("id")
+        url_template = sec.string("url")
+        port_base = sec.integer("port", 0, minimum=1, maximum=65535) if sec.has("port") else None
+        if "{port}" in url_template and port_base is None:
+            sec.fail("port", "required when the url uses {port}")
+        system_id_base = sec.integer("system_id", minimum=1, maximum=254)
+        if system_id_base + count - 1 > 254:
+            sec.fail("system_id", f"system ids {system_id_base}..{system_id_base + count - 1} "
+                     "exceed 254")
+        component_id = sec.integer("component_id", 1, minimum=1, maximum=255)
+        autopilot = sec.choice("autopilot", AUTOPILOTS, default_autopilot)
+        vehicle_alt = sec.number("altitude_m", altitude_m, minimum=0.0, exclusive_minimum=True)
+        if sec.has("signing_key"):
+            sec.fail("signing_key", "inline keys are not allowed; use signing_key_file or "
+                     "signing_key_env")
+        key, key_source = _signing_key(sec, base_dir)
+        sec.finish()
+        if count > 1 and not ("{i}" in id_template or "{n}" in id_template):
+            sec.fail("id", "with count > 1 the id needs {i} or {n} to tell vehicles apart")
+        for i in range(count):
+            values = {"i": i, "n": i + 1}
+            if port_base is not None:
+                values["port"] = port_base + i
+            vid = _expand(id_template, f"{path}.id", src, values)
+            if not re.fullmatch(r"[A-Za-z0-9_.-]+", vid):
+                fail(f"{path}.id", f"use letters, digits, '_', '-' or '.', got {vid!r}", src)
+            url = _expand(url_template, f"{path}.url", src, values)
+            link = parse_link_url(url, f"{path}.url", src)
+            out.append(
+                VehicleSpec(
+                    id=vid,
+                    url=link.url,
+                    link=link,
+                    system_id=system_id_base + i,
+                    component_id=component_id,
+                    autopilot=cast(Any, autopilot),
+                    altitude_m=vehicle_alt,
+                    signing_key=key,
+                    signing_key_source=key_source,
+                )
+            )
+            entry_of.append(index)
+    _check_vehicle_identities(out, entry_of, src)
+    return tuple(out), tuple(entry_of)
+
+
+def _signing_key(sec: Section, base_dir: Path) -> tuple[bytes | None, str | None]:
+    has_file, has_env = sec.has("signing_key_file"), sec.has("signing_key_env")
+    if has_file and has_env:
+        sec.fail("signing_key_env", "give signing_key_file or signing_key_env, not both")
+    if has_file:
+        path = Path(os.path.expanduser(sec.string("signing_key_file")))
+        if not path.is_absolute():
+            path = base_dir / path
+        try:
+            raw = path.read_bytes()
+        except OSError as err:
+            sec.fail("signing_key_file", f"cannot read {path}: {err.strerror or err}")
+        return _decode_key(raw, sec, "signing_key_file"), f"file:{path}"
+    if has_env:
+        name = sec.string("signing_key_env")
+        value = os.environ.get(name)
+        if value is None:
+            sec.fail("signing_key_env", f"environment variable {name} is not set")
+        return _decode_key(value.encode(), sec, "signing_key_env"), f"env:{name}"
+    return None, None
+
+
+def _decode_key(raw: bytes, sec: Section, key: str) -> bytes:
+    """A MAVLink 2 signing key (32 bytes): 64 hex digits, else SHA-256 of a passphrase.
+
+    The passphrase form is MAVProxy's ``signing setup`` and the bundled SITL's, so one
+    key file serves the controller, the SITL and MAVProxy.
+    """
+    try:
+        text = raw.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        sec.fail(key, "a signing key must be text: 64 hex digits or a passphrase")
+    if not text:
+        sec.fail(key, "the signing key is empty")
+    if re.fullmatch(r"[0-9a-fA-F]{64}", text):
+        return bytes.fromhex(text)
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def _check_vehicle_identities(
+    vehicles: Sequence[VehicleSpec], entry_of: Sequence[int], src: str | None
+) -> None:
+    seen_ids: dict[str, int] = {}
+    seen_sysids: dict[int, str] = {}
+    listen_ports: dict[tuple[str, int], tuple[str, str]] = {}   # (proto, port) -> (url, id)
+    devices: dict[str, tuple[str, str]] = {}
+    for v, index in zip(vehicles, entry_of, strict=True):
+        path = f"vehicles[{index}]"
+        if v.id in seen_ids:
+            fail(f"{path}.id", f"duplicate vehicle id {v.id!r} (also vehicles[{seen_ids[v.id]}])",
+                 src)
+        seen_ids[v.id] = index
+        if v.system_id in seen_sysids:
+            other = seen_sysids[v.system_id]
+            fail(f"{path}.system_id", f"system id {v.system_id} of {v.id!r} is already used by "
+                 f"{other!r}; system ids must be unique in the swarm", src)
+        seen_sysids[v.system_id] = v.id
+        link = v.link
+        if link.listens:
+            assert link.port is not None
+            proto = "udp" if link.scheme == "udpin" else "tcp"
+            prior = listen_ports.get((proto, link.port))
+            if prior is not None and prior[0] != v.url:
+                fail(f"{path}.url", f"{v.url} listens on the same port as {prior[0]} "
+                     f"(vehicle {prior[1]!r}); vehicles sharing a link must use the same URL", src)
+            listen_ports.setdefault((proto, link.port), (v.url, v.id))
+        if link.scheme == "serial":
+            assert link.device is not None
+            prior = devices.get(link.device)
+            if prior is not None and prior[0] != v.url:
+                fail(f"{path}.url", f"{v.url} opens the same device as {prior[0]} "
+                     f"(vehicle {prior[1]!r}) with different settings", src)
+            devices.setdefault(link.device, (v.url, v.id))
