@@ -318,7 +318,7 @@ class Autopilot:
                 return DENIED
             if (
                 self.behaviour is Behaviour.SETPOINT
-                and self.profile.name == "px4"
+                and self.profile.setpoint_stream_required
                 and not self._stream_fresh()
                 and not force
             ):
@@ -348,27 +348,25 @@ class Autopilot:
         self.fleet.motors_on[self.index] = False
         self.landed_state = LandedState.ON_GROUND if self._on_ground() else self.landed_state
         if self.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
-            self._set_behaviour(Behaviour.HOLD if self.profile.name == "px4" else Behaviour.IDLE)
+            self._set_behaviour(self.profile.behaviour_after_disarm)
         self.statustext(reason)
 
     def _cmd_takeoff(self, p: list[float]) -> int:
         if self.crashed or self.motor_failed:
             return DENIED
         if not self.armed:
-            return TEMPORARILY_REJECTED if self.profile.name == "px4" else FAILED
+            return self.profile.takeoff_disarmed_result
         if self.profile.takeoff_requires_setpoint_mode and self.behaviour is not Behaviour.SETPOINT:
             self.statustext("Takeoff requires GUIDED", mavlink.MAV_SEVERITY_WARNING)
             return FAILED
         if not self._on_ground():
-            return DENIED if self.profile.name == "ardupilot" else ACCEPTED
+            return self.profile.takeoff_in_air_result
         alt = self.profile.takeoff_alt_above_home_m(p[6], self._home_alt_amsl_m(), self.fs.takeoff_alt_m)
         if not (math.isfinite(alt) and 0.5 <= alt <= 1000.0):
             return DENIED
         self.takeoff_target_down = float(self.home_world[2] - alt)
         self.landed_state = LandedState.TAKEOFF
         self._set_behaviour(Behaviour.TAKEOFF)
-        if self.profile.name == "ardupilot":
-            self.custom_mode = self.profile.mode_of(Behaviour.SETPOINT)
         self.statustext(f"Takeoff to {alt:.1f} m")
         return ACCEPTED
 
@@ -401,7 +399,7 @@ class Autopilot:
             return DENIED
         if custom_mode == self.custom_mode:
             return ACCEPTED
-        if behaviour is Behaviour.SETPOINT and self.profile.name == "px4":
+        if behaviour is Behaviour.SETPOINT and self.profile.setpoint_stream_required:
             streamed = self.now_s - self.stream_start_s
             if not self._stream_fresh() or streamed < self.profile.offboard_stream_s:
                 self.statustext("Switching to Offboard denied: no setpoints", mavlink.MAV_SEVERITY_WARNING)
@@ -564,8 +562,8 @@ class Autopilot:
     def _apply_setpoint(self) -> None:
         if not self.armed:
             return
-        if self.profile.name == "ardupilot" and self.landed_state == LandedState.ON_GROUND:
-            return  # GUIDED ignores setpoints until it has taken off
+        if self.profile.setpoints_need_airborne and self.landed_state == LandedState.ON_GROUND:
+            return
         i = self.index
         f = self.fleet
         neither = ~self.sp_use_pos & ~self.sp_use_vel

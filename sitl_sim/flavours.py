@@ -50,6 +50,14 @@ class Profile:
     offboard_stream_s: float
     takeoff_requires_setpoint_mode: bool
     behaviour_after_takeoff: Behaviour
+    # PX4 streams setpoints before OFFBOARD (and before arming in it); ArduPilot does not care.
+    setpoint_stream_required: bool
+    # ArduPilot GUIDED ignores setpoints until it has taken off.
+    setpoints_need_airborne: bool
+    behaviour_after_disarm: Behaviour
+    takeoff_disarmed_result: int  # MAV_RESULT for NAV_TAKEOFF while disarmed
+    takeoff_in_air_result: int  # ... and while already flying
+    flight_sw_version: int  # AUTOPILOT_VERSION.flight_sw_version (major.minor.patch.type)
 
     def mode_of(self, behaviour: Behaviour) -> int:
         return self.behaviour_mode[behaviour]
@@ -183,6 +191,12 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             offboard_stream_s=failsafe.px4_offboard_stream_s,
             takeoff_requires_setpoint_mode=False,
             behaviour_after_takeoff=Behaviour.HOLD,
+            setpoint_stream_required=True,
+            setpoints_need_airborne=False,
+            behaviour_after_disarm=Behaviour.HOLD,
+            takeoff_disarmed_result=1,  # TEMPORARILY_REJECTED
+            takeoff_in_air_result=0,  # ACCEPTED
+            flight_sw_version=(1 << 24) | (15 << 16) | 255,  # 1.15.0 release
         )
     if flavour == "ardupilot":
         return ArduPilotProfile(
@@ -198,5 +212,11 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             offboard_stream_s=0.0,
             takeoff_requires_setpoint_mode=True,
             behaviour_after_takeoff=Behaviour.SETPOINT,
+            setpoint_stream_required=False,
+            setpoints_need_airborne=True,
+            behaviour_after_disarm=Behaviour.IDLE,
+            takeoff_disarmed_result=4,  # FAILED
+            takeoff_in_air_result=2,  # DENIED
+            flight_sw_version=(4 << 24) | (5 << 16) | 255,  # 4.5.0 release
         )
     raise ValueError(f"unknown flavour {flavour!r}")

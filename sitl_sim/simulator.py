@@ -42,7 +42,6 @@ __all__ = ["CrashEvent", "Simulator", "VehicleTruth"]
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
-_POSITION_STREAMS = {"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT"}
 _IMPACT_SPEED_M_S = 3.0  # touching the ground faster than this is a crash
 
 

@@ -235,11 +235,7 @@ def build_message(
             )
         )
     if name == "AUTOPILOT_VERSION":
-        sw = (
-            (1 << 24) | (15 << 16) | (0 << 8) | 255
-            if ap.profile.name == "px4"
-            else (4 << 24) | (5 << 16) | 255
-        )
+        sw = ap.profile.flight_sw_version
         return enc.encode(
             _S.MAVLink_autopilot_version_message(
                 CAPABILITIES,
