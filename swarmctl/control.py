@@ -266,9 +266,14 @@ class ControlLoop:
         command[:, 2] = self._vertical(pos)
         self._fence_clamp(pos, command, active)
 
-        for i, fv in enumerate(self.vehicles):
-            if streaming[i] and self.network.send_velocity_ned(fv.state.system_id, command[i]):
-                fv.setpoints_sent += 1
+        idx = np.flatnonzero(streaming)
+        if idx.size:
+            sent = self.network.send_velocities_ned(
+                [self.vehicles[i].state.system_id for i in idx], command[idx].tolist()
+            )
+            for i, ok in zip(idx.tolist(), sent, strict=True):
+                if ok:
+                    self.vehicles[i].setpoints_sent += 1
 
         if self.flocking and active.any():
             self._progress(pos, active)

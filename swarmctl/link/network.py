@@ -14,7 +14,8 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import Callable, Iterable, Mapping
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -226,6 +227,7 @@ class Network:
         self._pending: dict[tuple[int, int], _Pending] = {}
         self._command_locks: dict[tuple[int, int], asyncio.Lock] = {}
         self._heartbeat_task: asyncio.Task[None] | None = None
+        self._setpoint_msgs: dict[int, Any] = {}
         self._boot = self.clock.now()
 
     # ------------------------------------------------------------ lifetime
@@ -308,8 +310,6 @@ class Network:
         if sysid == self.system_id or sysid == 0:
             return
         if self.taps:
-            import time
-
             raw = bytes(msg.get_msgbuf())
             for tap in self.taps:
                 tap("in", raw, time.time())
@@ -335,8 +335,6 @@ class Network:
     def _emit(self, transport: Transport, peer: Peer, data: bytes) -> None:
         transport.send(data, peer)
         if self.taps:
-            import time
-
             for tap in self.taps:
                 tap("out", data, time.time())
 
@@ -381,6 +379,34 @@ class Network:
             VELOCITY_TYPE_MASK, 0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0,
         )  # fmt: skip
         return self.send(system_id, msg)
+
+    def send_velocities_ned(
+        self, system_ids: Sequence[int], velocities_ned_m_s: Sequence[Sequence[float]]
+    ) -> list[bool]:
+        """The control loop's batch form of :meth:`send_velocity_ned`: one tick, many vehicles.
+
+        Reuses one message object per vehicle and one timestamp per batch; at 250
+        vehicles x 20 Hz the per-message constructor was a third of the tick.
+        """
+        boot_ms = self.time_boot_ms()
+        out = []
+        cache = self._setpoint_msgs
+        for sid, (vn, ve, vd) in zip(system_ids, velocities_ned_m_s, strict=True):
+            v = self.vehicles.get(sid)
+            if v is None or v.transport is None:
+                out.append(False)
+                continue
+            msg = cache.get(sid)
+            if msg is None or msg.target_component != v.component_id:
+                msg = cache[sid] = mavlink.MAVLink_set_position_target_local_ned_message(
+                    0, sid, v.component_id, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_TYPE_MASK,
+                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                )  # fmt: skip
+            msg.time_boot_ms = boot_ms
+            msg.vx, msg.vy, msg.vz = float(vn), float(ve), float(vd)
+            self._emit(v.transport, v.peer, self._encoder.pack(msg))
+            out.append(True)
+        return out
 
     def send_position_local_ned(self, system_id: int, position_local_ned_m: Iterable[float]) -> bool:
         """Position setpoint in the vehicle's OWN local frame (about its EKF origin)."""
