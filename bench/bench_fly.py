@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import psutil
+import psutil  # type: ignore[import-untyped]
 
 from swarmctl.flight import Flight
 from swarmctl.flight.sitl import SitlProcess, sitl_config
