@@ -354,7 +354,7 @@ class Autopilot:
     def _cmd_takeoff(self, p: list[float]) -> int:
         if self.crashed or self.motor_failed:
             return DENIED
-        if not self.armed:
+        if not self.armed and self.profile.takeoff_disarmed_result != ACCEPTED:
             return self.profile.takeoff_disarmed_result
         if self.profile.takeoff_requires_setpoint_mode and self.behaviour is not Behaviour.SETPOINT:
             self.statustext("Takeoff requires GUIDED", mavlink.MAV_SEVERITY_WARNING)
@@ -365,9 +365,11 @@ class Autopilot:
         if not (math.isfinite(alt) and 0.5 <= alt <= 1000.0):
             return DENIED
         self.takeoff_target_down = float(self.home_world[2] - alt)
-        self.landed_state = LandedState.TAKEOFF
+        # PX4 switches to AUTO.TAKEOFF even when disarmed; the climb starts on arming.
         self._set_behaviour(Behaviour.TAKEOFF)
-        self.statustext(f"Takeoff to {alt:.1f} m")
+        if self.armed:
+            self.landed_state = LandedState.TAKEOFF
+            self.statustext(f"Takeoff to {alt:.1f} m")
         return ACCEPTED
 
     def _home_alt_amsl_m(self) -> float:

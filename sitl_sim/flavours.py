@@ -194,7 +194,7 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             setpoint_stream_required=True,
             setpoints_need_airborne=False,
             behaviour_after_disarm=Behaviour.HOLD,
-            takeoff_disarmed_result=1,  # TEMPORARILY_REJECTED
+            takeoff_disarmed_result=0,  # ACCEPTED: enters AUTO.TAKEOFF, climbs once armed
             takeoff_in_air_result=0,  # ACCEPTED
             flight_sw_version=(1 << 24) | (15 << 16) | 255,  # 1.15.0 release
         )

@@ -78,9 +78,11 @@ async def test_ardupilot_mode_numbers_guided_takeoff_semantics(make_sim: Factory
 async def test_px4_takeoff_param7_is_amsl(make_sim: Factory) -> None:
     sim, client = await make_sim(flavour="px4")
     home_amsl = sim.config.home.alt_m
-    assert await client.command_ack(sim, 1, 22, 0, 0, 0, NAN, NAN, NAN, home_amsl + 7) == TEMP_REJECTED
-    assert await client.command_ack(sim, 1, 400, 1) == ACCEPTED
     assert await client.command_ack(sim, 1, 22, 0, 0, 0, NAN, NAN, NAN, home_amsl + 7) == ACCEPTED
+    await sim.advance(1.0)
+    # disarmed: PX4 takes the mode, and waits on the ground
+    assert sim.truth(1).mode == "AUTO.TAKEOFF" and sim.truth(1).position_ned_m[2] == 0.0
+    assert await client.command_ack(sim, 1, 400, 1) == ACCEPTED
     assert await sim.wait_until(lambda: sim.truth(1).position_ned_m[2] < -6.9, 20.0)
     await sim.advance(2.0)
     assert abs(sim.truth(1).position_ned_m[2] + 7.0) < 0.2
