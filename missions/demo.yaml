@@ -15,20 +15,20 @@ vehicles:
     system_id: 1
 
 waypoints:
-  - {name: gap, north_m: 40.0, east_m: 10.0, arrival_radius_m: 6.0}
-  - {name: goal, north_m: 75.0, east_m: 30.0, arrival_radius_m: 6.0}
+  - {name: gap, north_m: 30.0, east_m: 5.0, arrival_radius_m: 5.0}
+  - {name: goal, north_m: 55.0, east_m: 12.0, arrival_radius_m: 5.0}
 
 obstacles:
-  - {type: circle, center: [22.0, -2.0], radius: 3.0}
-  - {type: box, center: [25.0, 16.0], size: [4.0, 4.0], yaw_deg: 30}
-  - {type: diamond, center: [55.0, 22.0], half_diagonal: 3.0}
+  - {type: circle, center: [15.0, -4.0], radius: 2.0}
+  - {type: box, center: [20.0, 10.0], size: [3.0, 3.0], yaw_deg: 30}
+  - {type: diamond, center: [42.0, 2.0], half_diagonal: 2.5}
 
 flocking:
   scheme: adaptive
   perception_radius_m: 12.0
   separation_range_m: 8.0
   avoidance_range_m: 8.0
-  max_speed_m_s: 4.0
+  max_speed_m_s: 5.0
 
 failsafe:
   stale_after_s: 1.0
@@ -36,7 +36,7 @@ failsafe:
   min_separation_m: 1.0
 
 geofence:
-  polygon: [[-20, -30], [100, -30], [100, 60], [-20, 60]]
+  polygon: [[-20, -30], [70, -30], [70, 45], [-20, 45]]
   ceiling_m: 30.0
   action: hold
 
