@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--shared-port", type=int, help="put every vehicle on one link sending to this port")
     p.add_argument("--gcs-port", type=int, help="extra output for a ground station (e.g. 14550)")
+    p.add_argument("--target-host", help="where the streams go (default 127.0.0.1)")
+    p.add_argument("--bind-host", help="local address of the SITL's sockets (default 127.0.0.1)")
     p.add_argument("--speedup", type=float, help="sim seconds per wall second (default 1)")
     p.add_argument("--sim-rate", type=float, help="world steps per sim second (default 50)")
     p.add_argument(
@@ -111,6 +113,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
         ("base_port", args.base_port),
         ("shared_port", args.shared_port),
         ("gcs_port", args.gcs_port),
+        ("target_host", args.target_host),
+        ("bind_host", args.bind_host),
     ):
         if value is not None:
             ports[key] = value

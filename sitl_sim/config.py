@@ -392,7 +392,14 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
         gcs = pr.integer("gcs_port", None)
         base = pr.integer("base_port", 14540)
         assert base is not None
-        ports = PortsConfig(base_port=base, shared_port=shared, gcs_port=gcs)
+        target_host = pr.get("target_host") or "127.0.0.1"
+        bind_host = pr.get("bind_host") or "127.0.0.1"
+        for key, host in (("target_host", target_host), ("bind_host", bind_host)):
+            if not isinstance(host, str):
+                raise pr.err(key, f"expected a host name or address, got {host!r}")
+        ports = PortsConfig(
+            base_port=base, shared_port=shared, gcs_port=gcs, target_host=target_host, bind_host=bind_host
+        )
         pr.finish()
         fr = top.sub("failsafe")
         d = FailsafeConfig()

@@ -23,7 +23,7 @@ obstacles:
   - {type: circle, center: [30, 0], radius: 3}
 wind_ned_m_s: [1, 0, 0]
 speedup: 4
-ports: {base_port: 15000, gcs_port: 14550}
+ports: {base_port: 15000, gcs_port: 14550, bind_host: 0.0.0.0}
 failsafe: {px4_offboard_loss_action: land, geofence_radius_m: 200}
 faults:
   - {kind: link, vehicle: 12, loss_fraction: 0.1, latency_ms: 20}
@@ -43,6 +43,7 @@ def test_full_config_file_loads(tmp_path: Path) -> None:
     assert cfg.home.lat_deg == 47.0 and cfg.speedup == 4.0
     assert len(cfg.obstacles) == 1 and cfg.wind_ned_m_s == (1.0, 0.0, 0.0)
     assert cfg.ports.base_port == 15000 and cfg.ports.gcs_port == 14550
+    assert cfg.ports.bind_host == "0.0.0.0" and cfg.ports.target_host == "127.0.0.1"
     assert cfg.failsafe.px4_offboard_loss_action == "land"
     assert [f.kind for f in cfg.faults] == ["link", "motor_failure"]
     assert cfg.signing_key is not None and len(cfg.signing_key) == 32
