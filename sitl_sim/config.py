@@ -394,9 +394,9 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
         assert base is not None
         target_host = pr.get("target_host") or "127.0.0.1"
         bind_host = pr.get("bind_host") or "127.0.0.1"
-        for key, host in (("target_host", target_host), ("bind_host", bind_host)):
+        for host_key, host in (("target_host", target_host), ("bind_host", bind_host)):
             if not isinstance(host, str):
-                raise pr.err(key, f"expected a host name or address, got {host!r}")
+                raise pr.err(host_key, f"expected a host name or address, got {host!r}")
         ports = PortsConfig(
             base_port=base, shared_port=shared, gcs_port=gcs, target_host=target_host, bind_host=bind_host
         )
