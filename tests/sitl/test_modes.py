@@ -123,3 +123,24 @@ async def test_set_message_interval_changes_rate(make_sim: Factory) -> None:
     await sim.advance(1.0)
     assert len(client.of_type("LOCAL_POSITION_NED")) - start <= 1
     assert await client.command_ack(sim, 1, 511, 9999, 1000) == UNSUPPORTED
+
+
+async def test_set_mode_message_and_command_int(make_sim: Factory) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    sim, client = await make_sim(flavour="ardupilot")
+    client.send(mavlink.MAVLink_set_mode_message(1, 1, 5))  # LOITER via the SET_MODE message
+    await sim.advance(1.2)
+    assert client.last("HEARTBEAT", 1).custom_mode == 5
+    client.send(mavlink.MAVLink_set_mode_message(2, 1, 9))  # addressed to someone else
+    await sim.advance(1.2)
+    assert client.last("HEARTBEAT", 1).custom_mode == 5
+    # DO_SET_MODE as COMMAND_INT, and REQUEST_AUTOPILOT_CAPABILITIES
+    before = len(client.messages)
+    client.send(mavlink.MAVLink_command_int_message(1, 1, 0, 176, 0, 0, 1, 4, 0, 0, 0, 0, 0))
+    client.command(1, 520, 1)
+    await sim.advance(1.2)
+    acks = {m.command: m.result for m in client.messages[before:] if m.get_type() == "COMMAND_ACK"}
+    assert acks == {176: ACCEPTED, 520: ACCEPTED}
+    assert client.last("HEARTBEAT", 1).custom_mode == 4
+    assert any(m.get_type() == "AUTOPILOT_VERSION" for m in client.messages[before:])
