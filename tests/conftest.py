@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import getpass
 import shutil
 import socket
 import subprocess
@@ -15,6 +16,7 @@ import pytest
 # --- mosquitto broker (telemetry tests) ------------------------------------------------------
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+MOSQUITTO_PASSWD = shutil.which("mosquitto_passwd") or "/usr/bin/mosquitto_passwd"
 
 
 def _free_tcp_port() -> int:
@@ -31,11 +33,23 @@ class MosquittoBroker:
     host: str = "127.0.0.1"
     port: int = field(default_factory=_free_tcp_port)
     process: subprocess.Popen[bytes] | None = None
+    passwords: dict[str, str] = field(default_factory=dict)  # non-empty: no anonymous clients
 
     def start(self) -> None:
         conf = self.directory / "mosquitto.conf"
-        conf.write_text(f"listener {self.port} {self.host}\nallow_anonymous true\n"
-                        "persistence false\n")
+        # as root, mosquitto would switch to the 'mosquitto' user, which cannot read tmp_path
+        lines = [f"listener {self.port} {self.host}", "persistence false",
+                 f"user {getpass.getuser()}"]
+        if self.passwords:
+            pw = self.directory / "passwords"
+            pw.write_text("")
+            for user, password in self.passwords.items():
+                subprocess.run([MOSQUITTO_PASSWD, "-b", str(pw), user, password],
+                               check=True, capture_output=True, timeout=30)
+            lines += ["allow_anonymous false", f"password_file {pw}"]
+        else:
+            lines.append("allow_anonymous true")
+        conf.write_text("\n".join(lines) + "\n")
         log = (self.directory / "mosquitto.log").open("ab")
         self.process = subprocess.Popen([MOSQUITTO, "-c", str(conf)], stdout=log,
                                         stderr=subprocess.STDOUT)

@@ -550,3 +550,22 @@ def test_the_complete_example_in_the_docs_validates() -> None:
     m = parse_mission(yaml.safe_load(example), "docs/mission-format.md")
     assert len(m.vehicles) == 6 and m.mqtt is not None
     assert m.waypoints[1].north_m == pytest.approx(75.0, abs=0.1)
+
+
+def test_mqtt_password_from_env_never_inline(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MQTT_PW", " s3cret\n")
+    m = parse_mission(with_(mqtt={"username": "gcs", "password_env": "MQTT_PW"}))
+    assert m.mqtt is not None and m.mqtt.password == "s3cret"
+    assert m.mqtt.password_source == "env:MQTT_PW" and "s3cret" not in repr(m.mqtt)
+    err = error_of(with_(mqtt={"username": "gcs", "password": "s3cret"}))
+    assert err.field == "mqtt.password" and "inline" in err.reason
+    err = error_of(with_(mqtt={"password_env": "MQTT_PW"}))
+    assert err.field == "mqtt.username" and "required" in err.reason
+
+
+def test_an_experiment_file_is_recognised(tmp_path: Path) -> None:
+    path = tmp_path / "exp.yaml"
+    path.write_text("name: e\nunits: unit\nworld: {size: [1200, 700]}\nswarm: {drones: 10}\n")
+    with pytest.raises(MissionError) as info:
+        load_mission(path)
+    assert info.value.field == "file" and "swarmctl experiment" in info.value.reason

@@ -41,7 +41,7 @@ from swarmctl.mission.schema import (
     Waypoint,
 )
 from swarmctl.mission.sitl import parse_sitl
-from swarmctl.mission.vehicles import parse_link_url, parse_vehicles
+from swarmctl.mission.vehicles import parse_link_url, parse_vehicles, read_secret
 
 __all__ = ["parse_link_url", "parse_mission"]
 
@@ -59,6 +59,9 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
     src = None if source is None else str(source)
     base_dir = Path(source).parent if source is not None else Path.cwd()
     top = Section(data, "", src)
+    if "origin" not in top.data and {"world", "swarm"} & set(top.data):
+        fail("file", "this is an experiment file (world/swarm sections), not a flight mission; "
+             "run it with `swarmctl experiment` (docs/experiments.md)", src)
 
     default_name = Path(source).stem if source is not None else "mission"
     name = top.string("name", default_name)
@@ -85,7 +88,7 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
     geofence = _geofence(top.section("geofence"), origin)
     end = top.choice("end", END_ACTIONS, "land")
     phases = _phases(top.section("phases"))
-    mqtt = _mqtt(top.section("mqtt"), name, control_rate_hz)
+    mqtt = _mqtt(top.section("mqtt"), name, control_rate_hz, base_dir)
     log = _log(top.section("log"))
     sitl = parse_sitl(top.section("sitl"), vehicles, obstacles, src)
     top.finish(_TOP_LEVEL_EXTRA)
@@ -323,7 +326,8 @@ def _ground_station(sec: Section | None) -> GroundStationSpec:
 # --- mqtt, log ---------------------------------------------------------------------------------
 
 
-def _mqtt(sec: Section | None, mission_name: str, control_rate_hz: float) -> MqttSpec | None:
+def _mqtt(sec: Section | None, mission_name: str, control_rate_hz: float,
+          base_dir: Path) -> MqttSpec | None:
     if sec is None:
         return None
     d = MqttSpec()
@@ -333,6 +337,12 @@ def _mqtt(sec: Section | None, mission_name: str, control_rate_hz: float) -> Mqt
     rate = sec.number("rate_hz", d.rate_hz, minimum=0.0, exclusive_minimum=True)
     if rate > control_rate_hz:
         sec.fail("rate_hz", f"must not exceed control_rate_hz ({control_rate_hz:g}), got {rate:g}")
+    if sec.has("password"):
+        sec.fail("password", "inline passwords are not allowed; use password_file or password_env")
+    username = sec.string("username", "", non_empty=False)
+    password, source = read_secret(sec, "password_file", "password_env", base_dir)
+    if password is not None and not username:
+        sec.fail("username", "required with a password")
     spec = MqttSpec(
         host=sec.string("host", d.host),
         port=sec.integer("port", d.port, minimum=1, maximum=65535),
@@ -341,6 +351,9 @@ def _mqtt(sec: Section | None, mission_name: str, control_rate_hz: float) -> Mqt
         rate_hz=rate,
         commands=sec.boolean("commands", d.commands),
         qos=sec.integer("qos", d.qos, minimum=0, maximum=2),
+        username=username,
+        password=password,
+        password_source=source,
     )
     sec.finish()
     return spec

@@ -14,7 +14,7 @@ from typing import Any, cast
 from swarmctl.mission._reader import Section, describe, fail
 from swarmctl.mission.schema import AUTOPILOTS, LinkUrl, VehicleSpec
 
-__all__ = ["DEFAULT_SERIAL_BAUD", "parse_link_url", "parse_vehicles"]
+__all__ = ["DEFAULT_SERIAL_BAUD", "parse_link_url", "parse_vehicles", "read_secret"]
 
 DEFAULT_SERIAL_BAUD = 57600
 
@@ -136,24 +136,43 @@ def parse_vehicles(
 
 
 def _signing_key(sec: Section, base_dir: Path) -> tuple[bytes | None, str | None]:
-    has_file, has_env = sec.has("signing_key_file"), sec.has("signing_key_env")
+    raw, source = read_secret(sec, "signing_key_file", "signing_key_env", base_dir, binary=True)
+    if raw is None:
+        return None, None
+    key = "signing_key_env" if (source or "").startswith("env:") else "signing_key_file"
+    return _decode_key(raw, sec, key), source
+
+
+def read_secret(sec: Section, file_key: str, env_key: str, base_dir: Path,
+                *, binary: bool = False) -> tuple[Any, str | None]:
+    """A secret from a file (relative to the mission file) or an environment variable.
+
+    Returns (value, "file:PATH" | "env:NAME") or (None, None) when neither key is given;
+    the value is bytes with ``binary``, else text with surrounding whitespace removed.
+    """
+    has_file, has_env = sec.has(file_key), sec.has(env_key)
     if has_file and has_env:
-        sec.fail("signing_key_env", "give signing_key_file or signing_key_env, not both")
+        sec.fail(env_key, f"give {file_key} or {env_key}, not both")
     if has_file:
-        path = Path(os.path.expanduser(sec.string("signing_key_file")))
+        path = Path(os.path.expanduser(sec.string(file_key)))
         if not path.is_absolute():
             path = base_dir / path
         try:
             raw = path.read_bytes()
         except OSError as err:
-            sec.fail("signing_key_file", f"cannot read {path}: {err.strerror or err}")
-        return _decode_key(raw, sec, "signing_key_file"), f"file:{path}"
+            sec.fail(file_key, f"cannot read {path}: {err.strerror or err}")
+        if binary:
+            return raw, f"file:{path}"
+        try:
+            return raw.decode("utf-8").strip(), f"file:{path}"
+        except UnicodeDecodeError:
+            sec.fail(file_key, f"{path} is not UTF-8 text")
     if has_env:
-        name = sec.string("signing_key_env")
+        name = sec.string(env_key)
         value = os.environ.get(name)
         if value is None:
-            sec.fail("signing_key_env", f"environment variable {name} is not set")
-        return _decode_key(value.encode(), sec, "signing_key_env"), f"env:{name}"
+            sec.fail(env_key, f"environment variable {name} is not set")
+        return (value.encode() if binary else value.strip()), f"env:{name}"
     return None, None
 
 

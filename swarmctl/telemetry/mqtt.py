@@ -205,6 +205,7 @@ class MqttBridge:
                             qos=1, retain=True)
         async with aiomqtt.Client(
             self.spec.host, self.spec.port, identifier=self.client_id, will=will,
+            username=self.spec.username or None, password=self.spec.password,
             keepalive=10, timeout=5.0,
         ) as client:
             self.stats.connects += 1

@@ -11,6 +11,7 @@ import textwrap
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import aiomqtt
@@ -294,3 +295,23 @@ def test_vehicle_payload_has_every_snapshot_field() -> None:
     body = json.loads(vehicle_payload(v, 1.0))
     assert set(body) == {f.name for f in fields(VehicleSnapshot)} | {"speed_m_s", "time_s"}
     assert body == {**json.loads(json.dumps(v.to_dict())), "time_s": 1.0}
+
+
+async def test_password_protected_broker(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    broker = MosquittoBroker(tmp_path, passwords={"gcs": "s3cret"})
+    broker.start()
+    try:
+        good = MqttSpec(host=broker.host, port=broker.port, topic_prefix=PREFIX,
+                        username="gcs", password="s3cret")
+        async with MqttBridge(good, IDS) as bridge:
+            await asyncio.wait_for(bridge.connected.wait(), DEADLINE_S)
+        assert bridge.stats.connects == 1
+        caplog.set_level(logging.WARNING, logger="swarmctl.telemetry.mqtt")
+        bad = MqttSpec(host=broker.host, port=broker.port, topic_prefix=PREFIX,
+                       username="gcs", password="wrong")
+        async with MqttBridge(bad, IDS, reconnect_initial_s=0.05) as refused:
+            await wait_until(lambda: refused.stats.connect_failures >= 1)
+        assert refused.stats.connects == 0
+        assert any("retrying in" in r.getMessage() for r in caplog.records)
+    finally:
+        broker.stop()
