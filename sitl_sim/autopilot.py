@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -23,6 +24,7 @@ from sitl_sim.config import SimConfig, VehicleConfig
 from sitl_sim.flavours import Behaviour, Profile, make_profile
 from sitl_sim.fleet import Fleet
 from sitl_sim.origins import Origins
+from sitl_sim.params import INT32, parameters
 
 __all__ = ["STREAM_DEFAULTS_HZ", "Autopilot", "LandedState"]
 
@@ -167,7 +169,11 @@ class Autopilot:
             "SET_MODE": self._on_set_mode_msg,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+            "PARAM_REQUEST_LIST": self._on_param_list,
+            "PARAM_REQUEST_READ": self._on_param_read,
+            "PARAM_SET": self._on_param_set,
         }
+        self.params = parameters(vehicle.flavour, vehicle.system_id, config.failsafe)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -464,6 +470,39 @@ class Autopilot:
         self.cruise_speed_m_s = float(speed)
         self.fleet.horizontal_limit_m_s[self.index] = self.cruise_speed_m_s
         return ACCEPTED
+
+    # ------------------------------------------------------------------ parameters
+    def _param_value(self, index: int) -> None:
+        name, value, kind = self.params[index]
+        if kind == INT32 and self.profile.param_bytewise:
+            # PX4 carries integers bit for bit in the float field.
+            value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        self.send(mavlink.MAVLink_param_value_message(name.encode(), value, kind, len(self.params), index))
+
+    def _on_param_list(self, msg: Any) -> None:
+        if self._addressed(msg.target_system, msg.target_component):
+            for k in range(len(self.params)):
+                self._param_value(k)
+
+    def _param_index(self, param_id: Any, index: int) -> int | None:
+        if 0 <= index < len(self.params):
+            return index
+        name = param_id.decode(errors="replace") if isinstance(param_id, bytes) else str(param_id)
+        name = name.rstrip("\x00")
+        return next((k for k, p in enumerate(self.params) if p[0] == name), None)
+
+    def _on_param_read(self, msg: Any) -> None:
+        if self._addressed(msg.target_system, msg.target_component):
+            k = self._param_index(msg.param_id, msg.param_index)
+            if k is not None:
+                self._param_value(k)
+
+    def _on_param_set(self, msg: Any) -> None:
+        # Read-only: echo the unchanged value, which a ground station reads as refused.
+        if self._addressed(msg.target_system, msg.target_component):
+            k = self._param_index(msg.param_id, -1)
+            if k is not None:
+                self._param_value(k)
 
     # ------------------------------------------------------------------ setpoints
     def _on_setpoint_local(self, msg: Any) -> None:

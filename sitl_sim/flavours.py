@@ -58,6 +58,7 @@ class Profile:
     takeoff_disarmed_result: int  # MAV_RESULT for NAV_TAKEOFF while disarmed
     takeoff_in_air_result: int  # ... and while already flying
     flight_sw_version: int  # AUTOPILOT_VERSION.flight_sw_version (major.minor.patch.type)
+    param_bytewise: bool  # integer parameters as raw bits (PX4) or cast to float (ArduPilot)
 
     def mode_of(self, behaviour: Behaviour) -> int:
         return self.behaviour_mode[behaviour]
@@ -197,6 +198,7 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             takeoff_disarmed_result=0,  # ACCEPTED: enters AUTO.TAKEOFF, climbs once armed
             takeoff_in_air_result=0,  # ACCEPTED
             flight_sw_version=(1 << 24) | (15 << 16) | 255,  # 1.15.0 release
+            param_bytewise=True,
         )
     if flavour == "ardupilot":
         return ArduPilotProfile(
@@ -218,5 +220,6 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             takeoff_disarmed_result=4,  # FAILED
             takeoff_in_air_result=2,  # DENIED
             flight_sw_version=(4 << 24) | (5 << 16) | 255,  # 4.5.0 release
+            param_bytewise=False,
         )
     raise ValueError(f"unknown flavour {flavour!r}")

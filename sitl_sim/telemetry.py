@@ -236,9 +236,14 @@ def build_message(
         )
     if name == "AUTOPILOT_VERSION":
         sw = ap.profile.flight_sw_version
+        encoding = (
+            _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            if ap.profile.param_bytewise
+            else _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        )
         return enc.encode(
             _S.MAVLink_autopilot_version_message(
-                CAPABILITIES,
+                CAPABILITIES | encoding,
                 sw,
                 0,
                 0,
