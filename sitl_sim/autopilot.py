@@ -80,6 +80,22 @@ MSG_IDS: dict[str, int] = {
 }
 NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
 STREAMS: tuple[str, ...] = tuple(STREAM_DEFAULTS_HZ)
+# REQUEST_DATA_STREAM groups (MAV_DATA_STREAM_*) -> our streamed messages
+DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
+    0: (
+        "SYS_STATUS",
+        "GPS_RAW_INT",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "ATTITUDE",
+        "EXTENDED_SYS_STATE",
+        "BATTERY_STATUS",
+    ),  # ALL
+    2: ("SYS_STATUS", "GPS_RAW_INT", "BATTERY_STATUS"),  # EXTENDED_STATUS
+    6: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),  # POSITION
+    10: ("ATTITUDE",),  # EXTRA1
+    12: ("EXTENDED_SYS_STATE",),  # EXTRA3
+}
 STREAM_INDEX: dict[int, int] = {MSG_IDS[name]: k for k, name in enumerate(STREAMS)}
 
 
@@ -169,6 +185,7 @@ class Autopilot:
             "SET_MODE": self._on_set_mode_msg,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "PARAM_REQUEST_LIST": self._on_param_list,
             "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set,
@@ -457,6 +474,19 @@ class Autopilot:
             return DENIED
         self.next_due_s[k] = self.now_s
         return ACCEPTED
+
+    def _on_request_data_stream(self, msg: Any) -> None:
+        """The legacy stream-group request ArduPilot ground stations still send (no ack)."""
+        if not self._addressed(msg.target_system, msg.target_component):
+            return
+        names = DATA_STREAM_GROUPS.get(msg.req_stream_id)
+        if names is None:
+            return
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for name in names:
+            k = STREAMS.index(name)
+            self.rates_hz[k] = min(hz, self.config.sim_rate_hz)
+            self.next_due_s[k] = self.now_s
 
     def _cmd_request_message(self, msgid: float) -> int:
         if not _finite(msgid) or int(msgid) not in NAMES_BY_ID:

@@ -180,3 +180,19 @@ async def test_ardupilot_parameters_are_cast(make_sim: Factory) -> None:
     await sim.advance(0.2)
     got = {m.param_id: m.param_value for m in client.of_type("PARAM_VALUE", 1)}
     assert got == {"SYSID_THISMAV": 1.0, "GUID_TIMEOUT": 3.0}
+
+
+async def test_request_data_stream_sets_group_rates(make_sim: Factory) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    sim, client = await make_sim(flavour="ardupilot", position_rate_hz=10.0)
+    client.send(mavlink.MAVLink_request_data_stream_message(1, 1, 6, 25, 1))  # POSITION at 25 Hz
+    await sim.advance(0.2)
+    start = len(client.of_type("GLOBAL_POSITION_INT", 1))
+    await sim.advance(2.0)
+    assert 45 <= len(client.of_type("GLOBAL_POSITION_INT", 1)) - start <= 55
+    client.send(mavlink.MAVLink_request_data_stream_message(1, 1, 6, 0, 0))  # stop
+    await sim.advance(0.2)
+    start = len(client.of_type("GLOBAL_POSITION_INT", 1))
+    await sim.advance(1.0)
+    assert len(client.of_type("GLOBAL_POSITION_INT", 1)) - start == 0
