@@ -78,7 +78,7 @@ async def _maybe_sitl(mission: Any, enabled: bool, work_dir: Path) -> AsyncItera
         return
     from swarmctl.flight.sitl import SitlProcess, sitl_config
 
-    async with SitlProcess(sitl_config(mission), work_dir):
+    async with SitlProcess(sitl_config(mission, work_dir), work_dir):
         yield
 
 

@@ -65,8 +65,12 @@ def _ports(mission: Mission) -> dict[str, int]:
     return {"base_port": ports[0]}
 
 
-def sitl_config(mission: Mission) -> dict[str, Any]:
-    """The SITL config (docs/sitl.md's dict form) that plays this mission's vehicles."""
+def sitl_config(mission: Mission, work_dir: Path | None = None) -> dict[str, Any]:
+    """The SITL config (docs/sitl.md's dict form) that plays this mission's vehicles.
+
+    A signed mission's key is written (hex, owner-only) to ``work_dir/signing.key``
+    for the SITL to read; the key never appears in the config itself.
+    """
     spec = mission.sitl
     if spec is None:
         raise MissionError("sitl", "this mission has no sitl section; --sitl needs one")
@@ -97,6 +101,15 @@ def sitl_config(mission: Mission) -> dict[str, Any]:
         # The controller asks for its rates with SET_MESSAGE_INTERVAL; start close to them.
         "position_rate_hz": mission.control_rate_hz,
     }
+    keys = {v.signing_key for v in mission.vehicles} - {None}
+    if keys:
+        if len(keys) > 1 or work_dir is None:
+            raise MissionError("vehicles", "--sitl signs with one key shared by all vehicles")
+        key_path = work_dir / "signing.key"
+        work_dir.mkdir(parents=True, exist_ok=True)
+        key_path.touch(mode=0o600)
+        key_path.write_text(next(iter(keys)).hex(), encoding="ascii")  # type: ignore[union-attr]
+        cfg["signing_key_file"] = str(key_path)
     options = dict(spec.options)
     ports = _ports(mission)
     ports.update(options.pop("ports", {}) or {})
@@ -108,7 +121,7 @@ def sitl_config(mission: Mission) -> dict[str, Any]:
 class SitlProcess:
     """``python -m sitl_sim CONFIG`` as a child process: ``async with SitlProcess(cfg, dir):``."""
 
-    def __init__(self, config: dict[str, Any], work_dir: Path, *, ready_timeout_s: float = 20.0):
+    def __init__(self, config: dict[str, Any], work_dir: Path, *, ready_timeout_s: float = 20.0) -> None:
         self.config = config
         self.path = work_dir / "sitl.yaml"
         self.ready_timeout_s = ready_timeout_s

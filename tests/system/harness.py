@@ -69,12 +69,13 @@ def load_on_free_ports(name: str, **overrides: Any) -> Mission:
 
 
 async def fly_against_sitl(
-    mission: Mission, timeout_s: float = 110.0
+    mission: Mission, timeout_s: float = 110.0, work_dir: Path | None = None
 ) -> tuple[FlightReport, Simulator, Flight]:
     assert mission.sitl is not None
-    cfg = config_from_dict(sitl_config(mission))
+    cfg = config_from_dict(sitl_config(mission, work_dir))
+    keys = {v.signing_key for v in mission.vehicles}
     clock = ScaledClock(mission.sitl.speedup)
-    async with Network(clock=clock) as net:
+    async with Network(clock=clock, signing_key=next(iter(keys))) as net:
         flight = Flight(mission, net)
         task = asyncio.create_task(flight.run())
         await asyncio.sleep(0.05)  # links open before the SITL speaks

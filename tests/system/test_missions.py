@@ -91,3 +91,29 @@ async def test_link_loss_mid_flight_vehicle_reported_and_held_rest_finish():
     assert t.armed and not t.crashed and -t.position_ned_m[2] > 5.0  # still airborne, holding
     assert all(_landed(sim, i) for i in (1, 2, 4, 5, 6))
     assert sim.events == []
+
+
+async def test_signed_mission_flies_with_every_packet_verified(tmp_path, monkeypatch):
+    key = bytes(range(32))
+    monkeypatch.setenv("SWARM_TEST_KEY", key.hex())
+    mission = load_on_free_ports("shared-port.yaml")
+    doc_vehicles = [
+        {"id": v.id, "url": v.url, "system_id": v.system_id, "signing_key_env": "SWARM_TEST_KEY"}
+        for v in mission.vehicles[:2]
+    ]
+    mission = load_on_free_ports(
+        "shared-port.yaml",
+        vehicles=doc_vehicles,
+        altitude_m=5.0,
+        waypoints=[{"name": "near", "north_m": 12.0, "east_m": 0.0, "arrival_radius_m": 4.0}],
+        obstacles=[],
+        sitl={"speedup": 4.0, "layout": {"type": "line", "spacing_m": 4.0}},
+    )
+    assert all(v.signing_key == key for v in mission.vehicles)
+    report, sim, flight = await fly_against_sitl(mission, work_dir=tmp_path)
+    assert report.completed, report.stop_reason
+    assert all(v.arrived for v in report.vehicles)
+    assert sim.config.signing_key == key  # handed over through the key file, not the config
+    # The network drops unsigned or badly signed packets: none arrived, all verified.
+    assert flight.network.bad_packets == 0
+    assert oct((tmp_path / "signing.key").stat().st_mode)[-3:] == "600"
