@@ -14,7 +14,8 @@ KEY = hashlib.sha256(b"k").digest()
 def _reference(msg, seq: int) -> bytes:
     mav = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
     mav.seq = seq
-    return msg.pack(mav)
+    packed: bytes = msg.pack(mav)
+    return packed
 
 
 def test_hot_packers_match_pymavlink_byte_for_byte() -> None:
