@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import signal
 import sys
 from collections.abc import Sequence
@@ -55,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency-ms", type=float, help="added latency on every link")
     p.add_argument("--jitter-ms", type=float, help="added random latency on every link")
     p.add_argument("--gps-noise", type=float, help="GPS position noise (std, metres) on every vehicle")
-    p.add_argument("--quiet", "-q", action="store_true", help="no banner")
+    p.add_argument("--log", type=Path, help="write ground truth and crash events here (JSON lines)")
+    p.add_argument("--log-rate", type=float, default=1.0, help="truth snapshots per sim second")
+    p.add_argument("--quiet", "-q", action="store_true", help="no banner, no event lines")
     return p
 
 
@@ -151,15 +154,27 @@ def config_from_args(args: argparse.Namespace) -> Any:
     return config_from_dict(data, source, base_dir)
 
 
-async def _serve(config: Any, quiet: bool) -> None:
-    from sitl_sim.simulator import Simulator
+async def _serve(config: Any, quiet: bool, log_path: Path | None, log_rate_hz: float) -> None:
+    from sitl_sim.simulator import CrashEvent, Simulator
+    from sitl_sim.truthlog import TruthLog
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    async with Simulator(config) as sim:
+
+    def announce(event: CrashEvent) -> None:
+        n, e, d = event.position_ned_m
+        print(f"sitl-sim: t={event.time_s:.2f} s vehicle {event.system_id} crashed ({event.cause}) "
+              f"at N{n:+.1f} E{e:+.1f} D{d:+.1f}", flush=True)  # fmt: skip
+
+    async with Simulator(config) as sim, contextlib.AsyncExitStack() as stack:
+        if log_path is not None:
+            log = stack.enter_context(TruthLog(sim, log_path, log_rate_hz))
+            task = asyncio.create_task(log.run(), name="sitl-truth-log")
+            stack.callback(task.cancel)
         if not quiet:
+            sim.crash_listeners.append(announce)
             for line in sim.banner_lines():
                 print(line)
             print(
@@ -178,7 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = config_from_args(args)
-        asyncio.run(_serve(config, args.quiet))
+        if not (args.log_rate > 0):
+            raise MissionError("--log-rate", f"must be > 0, got {args.log_rate}")
+        asyncio.run(_serve(config, args.quiet, args.log, args.log_rate))
     except UserError as err:
         print(f"sitl-sim: error: {err}", file=sys.stderr)
         return 2
