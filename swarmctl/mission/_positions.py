@@ -10,8 +10,16 @@ from typing import Any
 
 from swarmctl.errors import MissionError
 from swarmctl.frames import GeoPoint, ned_from_geodetic
-from swarmctl.mission._reader import MISSING, Section, check_number, check_sequence, fail, suggestion
-from swarmctl.obstacles import Shape, parse_obstacles
+from swarmctl.mission._reader import (
+    MISSING,
+    Section,
+    check_number,
+    check_sequence,
+    describe,
+    fail,
+    suggestion,
+)
+from swarmctl.obstacles import Shape, parse_obstacle
 
 __all__ = ["geo_point", "obstacles_field", "pair", "position_from_section", "position_ne",
            "unknown_vehicle", "vector3"]
@@ -70,11 +78,27 @@ def vector3(sec: Section, key: str, *, limit: float) -> tuple[float, float, floa
 
 
 def obstacles_field(specs: Any, field: str, src: str | None) -> tuple[Shape, ...]:
-    try:
-        return tuple(parse_obstacles(specs, field))
-    except MissionError as err:
-        # obstacles.py does not know the file; add it so the line names the source.
-        raise MissionError(err.field, err.reason, src) from None
+    """The shapes of an obstacle list, parsed by swarmctl.obstacles one entry at a time."""
+    if specs is None:
+        return ()
+    if not isinstance(specs, Sequence) or isinstance(specs, str):
+        fail(field, f"expected a list of obstacles, got {describe(specs)}", src)
+    shapes: list[Shape] = []
+    for i, spec in enumerate(specs):
+        where = f"{field}[{i}]"
+        # parse_obstacle looks the type up in a dict: an unhashable one (a list) would be
+        # a TypeError, not a user's one-line error
+        if isinstance(spec, Mapping) and not isinstance(spec.get("type"), str | None):
+            fail(f"{where}.type", f"expected a shape name, got {describe(spec['type'])}", src)
+        try:
+            shapes.append(parse_obstacle(spec, where))
+        except MissionError as err:
+            # obstacles.py does not know the file; add it so the line names the source.
+            raise MissionError(err.field, err.reason, src) from None
+        except ValueError as err:
+            # a shape's own checks (e.g. a box so large its corners round to zero area)
+            fail(where, str(err).splitlines()[0], src)
+    return tuple(shapes)
 
 
 def unknown_vehicle(field: str, vid: str, ids: Sequence[str], src: str | None) -> None:

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from swarmctl.telemetry.commands import CommandError, OperatorCommand, parse_command
 
@@ -57,3 +61,22 @@ def test_request_id_is_kept_on_errors() -> None:
     with pytest.raises(CommandError) as info:
         parse_command(b'{"action": "dance", "id": "r9"}', IDS)
     assert info.value.request_id == "r9"
+
+
+@settings(max_examples=500, deadline=None)
+@given(payload=st.one_of(st.binary(max_size=64), st.text(max_size=64).map(str.encode),
+                         st.dictionaries(st.sampled_from(["action", "vehicle", "id", "x"]),
+                                         st.one_of(st.none(), st.booleans(), st.integers(),
+                                                   st.floats(), st.text(max_size=8),
+                                                   st.lists(st.integers(), max_size=2)),
+                                         max_size=4).map(lambda d: json.dumps(d).encode())),
+       topic_vehicle=st.sampled_from([None, "px4-1", "nope"]))
+def test_any_payload_is_a_command_or_one_command_error(payload: bytes,
+                                                       topic_vehicle: str | None) -> None:
+    try:
+        cmd = parse_command(payload, IDS, topic_vehicle)
+    except CommandError as err:
+        assert "\n" not in str(err)
+        return
+    assert cmd.action in ("land", "hold", "rtl", "resume")
+    assert cmd.vehicle_id is None or cmd.vehicle_id in IDS

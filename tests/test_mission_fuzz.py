@@ -1,0 +1,71 @@
+"""Property: whatever a user writes, validation answers with a Mission or one MissionError.
+
+Hypothesis replaces or deletes one node anywhere in a valid mission (any key, any list
+entry) with arbitrary YAML-like data; the only acceptable failure is MissionError with a
+one-line message: never a TypeError, KeyError, ValueError or a traceback.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from swarmctl.errors import MissionError
+from swarmctl.mission import Mission, parse_mission, read_yaml
+
+REPO = Path(__file__).resolve().parents[1]
+DOCS = [read_yaml(REPO / "missions" / f"{n}.yaml") for n in ("demo", "link-loss",
+                                                              "different-origins")]
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12))
+yaml_values = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+    max_leaves=10)
+
+
+def paths(node: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    out = [prefix] if prefix else []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out += paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out += paths(v, (*prefix, i))
+    return out
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(doc_index=st.integers(0, len(DOCS) - 1), which=st.integers(0, 10**6),
+       value=yaml_values, delete=st.booleans())
+def test_any_single_change_gives_a_mission_or_one_mission_error(
+        doc_index: int, which: int, value: Any, delete: bool) -> None:
+    doc = copy.deepcopy(DOCS[doc_index])
+    targets = paths(doc)
+    path = targets[which % len(targets)]
+    parent: Any = doc
+    for part in path[:-1]:
+        parent = parent[part]
+    if delete:
+        del parent[path[-1]]
+    else:
+        parent[path[-1]] = value
+    try:
+        result = parse_mission(doc, "fuzz.yaml")
+    except MissionError as err:
+        assert "\n" not in str(err) and str(err).startswith("fuzz.yaml: ")
+        return
+    assert isinstance(result, Mission)
+
+
+@settings(max_examples=200, deadline=None)
+@given(value=yaml_values)
+def test_any_document_that_is_not_a_mission_is_one_mission_error(value: Any) -> None:
+    try:
+        parse_mission(value, "fuzz.yaml")
+    except MissionError as err:
+        assert "\n" not in str(err)
