@@ -69,3 +69,33 @@ def test_any_document_that_is_not_a_mission_is_one_mission_error(value: Any) -> 
         parse_mission(value, "fuzz.yaml")
     except MissionError as err:
         assert "\n" not in str(err)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(text=st.one_of(
+    st.text(max_size=80),
+    st.lists(st.sampled_from(["a:", " ", "\n", "- ", "[", "]", "{", "}", ":", "? ", "&x ",
+                              "*x", "!!python/object:x ", "<<: ", "'", '"', "#", "1", "vehicles",
+                              "origin", "\t", "\x00", "\ufeff"]), max_size=30).map("".join)))
+def test_any_file_content_is_a_mission_or_one_mission_error(tmp_path: Path, text: str) -> None:
+    from swarmctl.mission import load_mission
+
+    path = tmp_path / "fuzz.yaml"
+    path.write_text(text, encoding="utf-8")
+    try:
+        load_mission(path)
+    except MissionError as err:
+        assert "\n" not in str(err)
+
+
+def test_a_list_as_a_mapping_key(tmp_path: Path) -> None:
+    from swarmctl.mission import load_mission
+
+    path = tmp_path / "k.yaml"
+    path.write_text("? [1, 2]\n: 3\n")
+    try:
+        load_mission(path)
+    except MissionError as err:
+        assert err.field == "yaml" and "line 1" in err.reason and "plain value" in err.reason
+    else:
+        raise AssertionError("a list key must be refused")

@@ -8,6 +8,7 @@ PyYAML would otherwise silently keep the last of) all become a one-line
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,9 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[An
     out: dict[Any, Any] = {}
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)
+        if not isinstance(key, Hashable):
+            raise _DuplicateKeyError(f"line {key_node.start_mark.line + 1}: a mapping key must "
+                                     "be a plain value, not a list or mapping")
         if key in out:
             line = key_node.start_mark.line + 1
             raise _DuplicateKeyError(f"line {line}: key {key!r} is given twice in this mapping")
@@ -37,7 +41,7 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[An
 
 
 class _DuplicateKeyError(Exception):
-    pass
+    """A mapping our strict loader refuses (duplicate or unhashable key)."""
 
 
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
@@ -67,6 +71,8 @@ def read_yaml(path: str | Path) -> Any:
         raise MissionError("yaml", f"{where}{what}", src) from None
     except yaml.YAMLError as err:
         raise MissionError("yaml", str(err).splitlines()[0], src) from None
+    except RecursionError:
+        raise MissionError("yaml", "nested too deeply", src) from None
 
 
 def load_mission(path: str | Path) -> Mission:
