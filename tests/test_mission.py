@@ -569,3 +569,15 @@ def test_an_experiment_file_is_recognised(tmp_path: Path) -> None:
     with pytest.raises(MissionError) as info:
         load_mission(path)
     assert info.value.field == "file" and "swarmctl experiment" in info.value.reason
+
+
+def test_yaml_booleans_where_text_belongs_get_a_quoting_hint(tmp_path: Path) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text(
+        "origin: {lat_deg: 47.4, lon_deg: 8.5, alt_m: 400}\n"
+        "vehicles: [{id: on, url: 'udpin://:14540', system_id: 1}]\n"
+        "waypoints: [[10, 0]]\n")
+    with pytest.raises(MissionError) as info:
+        load_mission(path)
+    assert info.value.field == "vehicles[0].id"
+    assert "got a boolean (true); put it in quotes" in info.value.reason

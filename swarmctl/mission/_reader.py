@@ -148,7 +148,7 @@ class Section:
     def string(self, key: str, default: Any = MISSING, *, non_empty: bool = True) -> str:
         value = self.raw(key, default)
         if not isinstance(value, str):
-            self.fail(key, f"expected a string, got {describe(value)}")
+            self.fail(key, f"expected a string, got {describe(value)}{_quote_hint(value)}")
         if non_empty and not value.strip():
             self.fail(key, "must not be empty")
         return value
@@ -163,7 +163,8 @@ class Section:
         value = self.raw(key, default)
         if not isinstance(value, str) or value not in choices:
             options = ", ".join(repr(c) for c in choices)
-            self.fail(key, f"expected one of {options}, got {describe(value)}")
+            self.fail(key, f"expected one of {options}, got {describe(value)}"
+                      f"{_quote_hint(value)}")
         return value
 
     def sequence(self, key: str, default: Any = MISSING) -> Sequence[Any]:
@@ -229,6 +230,11 @@ def suggestion(word: str, known: Iterable[str]) -> str:
         # Abbreviations ("loss" for "loss_fraction") score low on similarity.
         close = [k for k in options if k.startswith(word) or word.startswith(k)][:1]
     return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _quote_hint(value: Any) -> str:
+    # YAML 1.1 reads yes/no/on/off as booleans and 1e3 as a number
+    return "; put it in quotes if you meant the text" if isinstance(value, bool | int | float) else ""
 
 
 def _join(path: str, key: str) -> str:
