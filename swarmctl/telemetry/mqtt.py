@@ -182,15 +182,23 @@ class MqttBridge:
         """Connect, publish and listen until close(); reconnect after any broker failure."""
         attempt = 0
         while not self._stop.is_set():
+            connects_before = self.stats.connects
+            reason = ""
             try:
                 await self._session()
                 return
             except* (aiomqtt.MqttError, OSError) as group:
                 reason = _first_line(group.exceptions[0])
+            except* Exception as group:
+                # a bug here must cost the flight its telemetry, never the flight itself
+                log.error("MQTT bridge failed; reconnecting", exc_info=group.exceptions[0])
+                reason = f"internal error: {_first_line(group.exceptions[0])}"
             finally:
                 self.connected.clear()
             if self._stop.is_set():
                 return
+            if self.stats.connects > connects_before:
+                attempt = 0  # a session was up: start the back-off again from the bottom
             self.stats.connect_failures += 1
             ceiling = min(self._reconnect_max_s, self._reconnect_initial_s * 2.0**attempt)
             delay = ceiling / 2 + self._rng.uniform(0.0, ceiling / 2)
@@ -286,7 +294,10 @@ class MqttBridge:
         log.info("operator command %s for %s", command.action, command.vehicle_id or "all")
         await client.publish(self.topics.command_ack, dumps(command.to_dict()), qos=1)
         if self._on_command is not None:
-            self._on_command(command)
+            try:
+                self._on_command(command)
+            except Exception:
+                log.exception("operator command handler failed for %s", command.to_dict())
 
     async def _reject(self, client: aiomqtt.Client, topic: str, reason: str,
                       request_id: str | None) -> None:

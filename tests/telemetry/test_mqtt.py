@@ -315,3 +315,20 @@ async def test_password_protected_broker(tmp_path: Path, caplog: pytest.LogCaptu
         assert any("retrying in" in r.getMessage() for r in caplog.records)
     finally:
         broker.stop()
+
+
+async def test_a_failing_command_handler_does_not_break_the_bridge(
+        mosquitto: MosquittoBroker, caplog: pytest.LogCaptureFixture) -> None:
+    def explode(command: OperatorCommand) -> None:
+        raise RuntimeError("handler bug")
+
+    caplog.set_level(logging.ERROR, logger="swarmctl.telemetry.mqtt")
+    async with recorder(mosquitto) as rec, MqttBridge(spec_for(mosquitto), IDS,
+                                                      on_command=explode) as bridge:
+        await asyncio.wait_for(bridge.connected.wait(), DEADLINE_S)
+        await rec.client.publish(f"{PREFIX}/command", "land", qos=1)
+        await rec.client.publish(f"{PREFIX}/command", "hold", qos=1)
+        got = [await asyncio.wait_for(bridge.commands.get(), DEADLINE_S) for _ in range(2)]
+    assert [c.action for c in got] == ["land", "hold"]
+    assert bridge.stats.connects == 1 and bridge.stats.connect_failures == 0
+    assert sum("handler failed" in r.getMessage() for r in caplog.records) == 2
