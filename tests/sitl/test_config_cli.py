@@ -123,3 +123,15 @@ def test_cli_banner_and_clean_shutdown(sig: int) -> None:
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
     assert "stopped after" in out and "Traceback" not in err
+
+
+def test_the_documented_example_file_loads(tmp_path: Path) -> None:
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "sitl.md").read_text()
+    example = doc.split("```yaml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "swarm.key").write_text("correct horse battery staple\n")
+    f = tmp_path / "world.yaml"
+    f.write_text(example)
+    cfg = load_config(f)
+    assert cfg.system_ids == (1, 2)
+    assert len(cfg.obstacles) == 5 and len(cfg.faults) == 4
+    assert cfg.failsafe.geofence_radius_m == 300 and cfg.signing_key is not None
