@@ -74,3 +74,15 @@ def test_real_cli_process_on_the_demo_mission() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert "6 (6 px4)" in proc.stdout
+
+
+def test_verbose_lists_vehicles_and_waypoints(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "small.yaml"
+    path.write_text(VALID)
+    assert main(["check", "-v", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = [ln.split() for ln in lines if ln.startswith("  a ") or ln.startswith("  b ")]
+    assert rows == [["a", "1", "px4", "10", "no", "udpin://127.0.0.1:14540"],
+                    ["b", "2", "ardupilot", "14", "no", "udpin://127.0.0.1:14540"]]
+    assert any(ln.split() == ["wp0", "30.0", "0.0", "5"] for ln in lines)

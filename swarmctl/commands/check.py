@@ -12,19 +12,23 @@ from collections import Counter
 
 from swarmctl.mission import Mission, load_mission
 
-__all__ = ["add_arguments", "run", "summarise"]
+__all__ = ["add_arguments", "details", "run", "summarise"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", help="mission file (YAML)")
     parser.add_argument("-q", "--quiet", action="store_true",
                         help="print nothing when the mission is valid")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="also list every vehicle and waypoint")
 
 
 def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if not args.quiet:
         print(summarise(mission))
+        if args.verbose:
+            print(details(mission))
     return 0
 
 
@@ -76,4 +80,20 @@ def summarise(m: Mission) -> str:
         lines.append(f"  sitl        speed-up {m.sitl.speedup:g}, {len(m.sitl.obstacles)} "
                      f"obstacle(s), {len(m.sitl.faults)} fault(s)"
                      + (f", {moved} vehicle(s) with their own EKF origin" if moved else ""))
+    return "\n".join(lines)
+
+
+def details(m: Mission) -> str:
+    """One line per vehicle and per waypoint."""
+    id_w = max(len("vehicle"), *(len(v.id) for v in m.vehicles))
+    lines = [f"  {'vehicle':<{id_w}}  {'sys':>5}  {'autopilot':<9}  {'alt m':>5}  "
+             f"{'signed':<6}  url"]
+    for v in m.vehicles:
+        lines.append(f"  {v.id:<{id_w}}  {v.system_id:>5}  {v.autopilot:<9}  "
+                     f"{v.altitude_m:>5g}  {'yes' if v.signing_key else 'no':<6}  {v.url}")
+    name_w = max(len("waypoint"), *(len(wp.name) for wp in m.waypoints))
+    lines.append(f"  {'waypoint':<{name_w}}  {'north m':>9}  {'east m':>9}  {'radius m':>8}")
+    for wp in m.waypoints:
+        lines.append(f"  {wp.name:<{name_w}}  {wp.north_m:>9.1f}  {wp.east_m:>9.1f}  "
+                     f"{wp.arrival_radius_m:>8g}")
     return "\n".join(lines)
