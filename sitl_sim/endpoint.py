@@ -59,6 +59,7 @@ class Link:
         time_scale: float = 1.0,
     ) -> None:
         self.name = name
+        self.shared = False  # True when it carries several vehicles (shared port, GCS)
         self.remote = default_remote
         self.on_datagram = on_datagram
         self.fault = LinkFault()

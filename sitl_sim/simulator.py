@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import random
@@ -117,6 +118,7 @@ class Simulator:
         self._timed_faults = sorted(
             (f for f in cfg.faults if f.kind in ("link_silent", "motor_failure")), key=lambda f: f.at_s
         )
+        self._vehicle_faults: dict[int, LinkFault] = {}
         self._task: asyncio.Task[None] | None = None
         self._accel = np.zeros((n, 3))
         self._ranges: FloatArray | None = None
@@ -139,6 +141,7 @@ class Simulator:
         scale = 1.0 / cfg.speedup
         if ports.shared_port is not None:
             link = Link("shared", (host, ports.shared_port), self._router(None), self._link_rng, scale)
+            link.shared = True
             self.shared_link = await open_link(link, ports.bind_host)
             for i in range(self.n):
                 self._links_of[i].append(link)
@@ -153,6 +156,7 @@ class Simulator:
                 self._links_of[i].append(link)
         if ports.gcs_port is not None:
             link = Link("gcs", (host, ports.gcs_port), self._router(None), self._link_rng, scale)
+            link.shared = True
             self.gcs_link = await open_link(link, ports.bind_host)
             for i in range(self.n):
                 self._links_of[i].append(link)
@@ -294,15 +298,42 @@ class Simulator:
         latency_ms: float = 0.0,
         jitter_ms: float = 0.0,
     ) -> None:
+        """Loss/latency/jitter both ways: on every link (None) or on one vehicle's traffic.
+
+        On a shared or GCS link, a vehicle's fault applies to its own frames only.
+        """
         fault = LinkFault(loss_fraction, latency_ms / 1000.0, jitter_ms / 1000.0)
-        links = {
-            id(link): link
-            for i in self._indices(system_id)
-            for link in self._links_of[i]
-            if system_id is None or link in self.vehicle_links
-        }
-        for link in links.values():
-            link.fault = fault
+        if system_id is None:
+            for link in (*self.vehicle_links, self.shared_link, self.gcs_link):
+                if link is not None:
+                    link.fault = fault
+            return
+        i = self.by_system_id[system_id].index
+        for link in self._links_of[i]:
+            if link in self.vehicle_links:
+                link.fault = fault
+        self._vehicle_faults[i] = fault
+
+    def _through_fault(self, i: int, action: Callable[[], None]) -> None:
+        """Run ``action`` (one frame of vehicle i on a shared link) now, later, or never."""
+        fault = self._vehicle_faults.get(i)
+        if fault is None or not fault.active:
+            action()
+            return
+        if self._link_rng.random() < fault.loss_fraction:
+            return
+        delay = fault.latency_s + self._link_rng.uniform(0.0, fault.jitter_s)
+        if delay <= 0:
+            action()
+        else:
+            asyncio.get_running_loop().call_later(delay / self.config.speedup, action)
+
+    def _queue(self, i: int, frame: bytes) -> None:
+        for link in self._links_of[i]:
+            if link.shared:
+                self._through_fault(i, functools.partial(link.send, frame))
+            else:
+                link.queue(frame)
 
     def set_gps_noise(self, system_id: int | None, std_m: float) -> None:
         self.gps_noise_std_m[self._indices(system_id)] = std_m
@@ -326,7 +357,10 @@ class Simulator:
                 return
             frame = self.encoders[i].encode(msg)
             for link in self._links_of[i]:
-                link.send(frame)
+                if link.shared:
+                    self._through_fault(i, functools.partial(link.send, frame))
+                else:
+                    link.send(frame)
 
         return send
 
@@ -342,6 +376,9 @@ class Simulator:
 
         return on_datagram
 
+    def _handle_now(self, ap: Autopilot, msg: Any) -> None:
+        ap.handle(msg, self.time_s)
+
     def _deliver(self, index: int | None, msg: Any) -> None:
         if index is not None:
             self.autopilots[index].handle(msg, self.time_s)
@@ -349,13 +386,11 @@ class Simulator:
         target = getattr(msg, "target_system", None)
         if target is None:
             return
-        if target == 0:
-            for ap in self.autopilots:
-                ap.handle(msg, self.time_s)
-        else:
-            one = self.by_system_id.get(target)
-            if one is not None:
-                one.handle(msg, self.time_s)
+        targets = self.autopilots if target == 0 else [self.by_system_id.get(target)]
+        for ap in targets:
+            if ap is not None:
+                # Delivered (maybe later, on a faulty link) at the sim time of delivery.
+                self._through_fault(ap.index, functools.partial(self._handle_now, ap, msg))
 
     # ------------------------------------------------------------------ the step
     def step(self) -> None:
@@ -497,6 +532,12 @@ class Simulator:
         hot = HotRows(snap, self.fleet.yaw_rad, self.config.range_sensor_max_m)
         max_range = self.config.range_sensor_max_m
         silent = {ap.index for ap in self.autopilots if ap.link_silent}
+        # Vehicles with their own fault on a shared link: their frames bypass the batching.
+        faulty = (
+            {i for i, f in self._vehicle_faults.items() if f.active}
+            if self.shared_link or self.gcs_link
+            else set()
+        )
         links_of = self._links_of
         encoders = self.encoders
         sent = 0
@@ -510,6 +551,9 @@ class Simulator:
                 if frame is None:
                     frame = build_message(name, i, self.autopilots[i], snap, encoders[i], max_range)
                 sent += 1
+                if faulty and i in faulty:
+                    self._queue(i, frame)
+                    continue
                 for link in links_of[i]:
                     link.queue(frame)
         for i, req in requested:
@@ -520,6 +564,9 @@ class Simulator:
             for name in names:
                 frame = build_message(name, i, self.autopilots[i], snap, encoders[i], max_range)
                 sent += 1
+                if faulty and i in faulty:
+                    self._queue(i, frame)
+                    continue
                 for link in links_of[i]:
                     link.queue(frame)
         self.stats.frames_sent += sent

@@ -37,3 +37,20 @@ async def test_twenty_vehicles_on_one_port(make_sim: Factory) -> None:
     start = len(client.of_type("LOCAL_POSITION_NED", 5))
     await sim.advance(1.0)
     assert len(client.of_type("LOCAL_POSITION_NED", 5)) - start >= 45
+
+
+async def test_one_vehicles_link_fault_on_a_shared_port(make_sim: Factory) -> None:
+    sim, client = await make_sim(config(vehicles=3, position_rate_hz=50.0), shared=True)
+    client.heartbeat()
+    sim.set_link_fault(2, loss_fraction=1.0)  # vehicle 2's traffic lost both ways
+    await sim.advance(0.5)
+    start = {s: len(client.of_type("LOCAL_POSITION_NED", s)) for s in (1, 2, 3)}
+    await sim.advance(2.0)
+    got = {s: len(client.of_type("LOCAL_POSITION_NED", s)) - start[s] for s in (1, 2, 3)}
+    assert got[2] == 0 and got[1] >= 95 and got[3] >= 95
+    client.command(2, 400, 1)
+    await sim.advance(0.5)
+    assert not sim.truth(2).armed  # the command to 2 was lost too
+    assert await client.command_ack(sim, 3, 400, 1) == 0  # others unaffected
+    sim.set_link_fault(2)  # healed
+    assert await client.command_ack(sim, 2, 400, 1) == 0
