@@ -352,8 +352,8 @@ class Simulator:
     # ------------------------------------------------------------------ I/O
     def _sender(self, i: int) -> Callable[[Any], None]:
         def send(msg: Any) -> None:
-            ap = self.autopilots[i] if hasattr(self, "autopilots") else None
-            if ap is not None and ap.link_silent:
+            # (Autopilots only send after construction, so self.autopilots exists by then.)
+            if self.autopilots[i].link_silent:
                 return
             frame = self.encoders[i].encode(msg)
             for link in self._links_of[i]:
