@@ -93,9 +93,20 @@ async def measure(n: int, seconds: float, rate_hz: float) -> dict[str, float]:
             timing = flight.loop.timing
             k0 = len(timing.jitter_s)
             sent0 = [fv.setpoints_sent for fv in flight.vehicles]
+            gc_pauses: list[float] = []
+            gc_t0 = [0.0]
+
+            def on_gc(phase: str, info: dict[str, int]) -> None:
+                if phase == "start":
+                    gc_t0[0] = time.perf_counter()
+                else:
+                    gc_pauses.append(time.perf_counter() - gc_t0[0])
+
+            gc.callbacks.append(on_gc)
             cpu0, sim_cpu0, wall0 = me.cpu_times(), sim.cpu_times(), time.monotonic()
             await asyncio.sleep(seconds)
             cpu1, sim_cpu1, wall1 = me.cpu_times(), sim.cpu_times(), time.monotonic()
+            gc.callbacks.remove(on_gc)
             sent1 = [fv.setpoints_sent for fv in flight.vehicles]
             jitter = np.array(timing.jitter_s[k0:])
             compute = np.array(timing.compute_s[k0:])
@@ -124,6 +135,8 @@ async def measure(n: int, seconds: float, rate_hz: float) -> dict[str, float]:
         "controller_cpu": (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / wall,
         "sitl_cpu": (sim_cpu1.user + sim_cpu1.system - sim_cpu0.user - sim_cpu0.system) / wall,
         "overruns": float(timing.overruns),
+        "gc_pauses": float(len(gc_pauses)),
+        "gc_pause_max_ms": max(gc_pauses, default=0.0) * 1e3,
     }
 
 
@@ -144,6 +157,7 @@ def main() -> None:
         print(f"{n:>5} {r['flocking']:>8} {r['setpoint_hz_median']:>9.2f} {r['setpoint_hz_min']:>9.2f} "
               f"{r['jitter_p50_ms']:>7.2f}m {r['jitter_p99_ms']:>7.2f}m {r['compute_p50_ms']:>7.2f}m "
               f"{r['compute_p99_ms']:>7.2f}m {r['controller_cpu']:>7.2f} {r['sitl_cpu']:>8.2f}",
+              f"  (gc: {r['gc_pauses']:.0f} pauses, max {r['gc_pause_max_ms']:.1f} ms)",
               flush=True)  # fmt: skip
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))

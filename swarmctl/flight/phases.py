@@ -503,7 +503,7 @@ class Flight:
                     heartbeat_age_s=min(s.heartbeat_age_s(now), 1e9),
                     stale=fv.status == "stale",
                     lost=fv.lost,
-                    crashed=False,
+                    crashed=fv.status == "failed" and fv.reason.startswith("disarmed in flight"),
                     arrived=fv.arrived,
                 )
             )

@@ -266,7 +266,7 @@ class Network:
         transport = await open_transport(endpoint, self._on_bytes)
         self.transports[endpoint.key] = transport
         self._peers[endpoint.key] = set()
-        if endpoint.scheme != "udpin":
+        if endpoint.scheme not in ("udpin", "tcpin"):
             # Let the far side learn our address now rather than after a second.
             self._send_heartbeat_on(transport)
         return transport
@@ -351,7 +351,7 @@ class Network:
             _GCS_TYPE, _AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
         data = self._encoder.pack(msg)
-        if transport.endpoint.scheme == "udpin":
+        if transport.endpoint.scheme in ("udpin", "tcpin"):
             for peer in list(self._peers.get(transport.endpoint.key, ())):
                 self._emit(transport, peer, data)
         else:

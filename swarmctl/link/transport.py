@@ -176,11 +176,79 @@ class StreamTransport(Transport):
             self._transport = None
 
 
+class _ServerConnection(asyncio.Protocol):
+    def __init__(self, owner: TcpServerTransport) -> None:
+        self.owner = owner
+        self.peer: tuple[str, int] | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        addr = transport.get_extra_info("peername")
+        self.peer = (str(addr[0]), int(addr[1]))
+        assert isinstance(transport, asyncio.WriteTransport)
+        self.owner.connections[self.peer] = transport
+
+    def data_received(self, data: bytes) -> None:
+        self.owner.bytes_in += len(data)
+        self.owner.receiver(data, self.peer, self.owner)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.peer is not None:
+            self.owner.connections.pop(self.peer, None)
+            log.warning("link %s: %s disconnected", self.owner.endpoint.key, self.peer)
+
+
+class TcpServerTransport(Transport):
+    """``tcpin``: accepts connections; each is a peer, as a UDP sender is for ``udpin``."""
+
+    is_datagram = False
+
+    def __init__(self, endpoint: Endpoint, receiver: Receiver) -> None:
+        super().__init__(endpoint)
+        self.receiver = receiver
+        self.connections: dict[tuple[str, int], asyncio.WriteTransport] = {}
+        self._server: asyncio.Server | None = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        try:
+            self._server = await loop.create_server(
+                lambda: _ServerConnection(self), host=ep.host, port=ep.port
+            )
+        except OSError as err:
+            raise LinkError(f"cannot listen on {ep.key}: {err.strerror or err}") from None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._server is None or not self._server.sockets:
+            return None
+        addr = self._server.sockets[0].getsockname()
+        return (str(addr[0]), int(addr[1]))
+
+    def send(self, data: bytes, peer: Peer = None) -> None:
+        conn = self.connections.get(peer) if peer is not None else None
+        if conn is None or conn.is_closing():
+            self.send_errors += 1
+            return
+        conn.write(data)
+        self.bytes_out += len(data)
+
+    def close(self) -> None:
+        for conn in list(self.connections.values()):
+            conn.close()
+        self.connections.clear()
+        if self._server is not None:
+            self._server.close()
+            self._server = None
+
+
 async def open_transport(endpoint: Endpoint, receiver: Receiver) -> Transport:
     """Open the transport an endpoint names; ``LinkError`` with the reason if it cannot."""
-    t: UdpTransport | StreamTransport
+    t: UdpTransport | StreamTransport | TcpServerTransport
     if endpoint.scheme in ("udpin", "udpout"):
         t = UdpTransport(endpoint, receiver)
+    elif endpoint.scheme == "tcpin":
+        t = TcpServerTransport(endpoint, receiver)
     else:
         t = StreamTransport(endpoint, receiver)
     await t.start()

@@ -6,6 +6,7 @@ Accepted forms::
     udp://HOST:PORT       same as udpin (MAVSDK's spelling)
     udpout://HOST:PORT    send to HOST:PORT from an ephemeral local port
     tcp://HOST:PORT       connect to a TCP server (e.g. a SITL's TCP port)
+    tcpin://HOST:PORT     accept TCP connections (each connection is one peer)
     serial:///dev/ttyUSB0:57600   or   serial:///dev/ttyUSB0?baud=57600
 
 Parsing is pure (no sockets); the mission validator and the network share it.
@@ -18,7 +19,7 @@ from typing import Literal
 
 __all__ = ["Endpoint", "UrlError", "parse_url"]
 
-Scheme = Literal["udpin", "udpout", "tcp", "serial"]
+Scheme = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
 
 
 class UrlError(ValueError):
@@ -69,6 +70,9 @@ def parse_url(url: str) -> Endpoint:
         if not host or port == 0:
             raise UrlError(f"{url!r}: tcp needs a host and a non-zero port")
         return Endpoint("tcp", host, port)
+    if scheme == "tcpin":
+        host, port = _host_port(rest, url)
+        return Endpoint("tcpin", host or "0.0.0.0", port)
     if scheme == "serial":
         device, baud_text = rest, "57600"
         if "?baud=" in rest:
@@ -84,4 +88,4 @@ def parse_url(url: str) -> Endpoint:
         if baud <= 0:
             raise UrlError(f"{url!r}: baud rate must be > 0")
         return Endpoint("serial", device, baud)
-    raise UrlError(f"{url!r}: unknown scheme {scheme!r} (udpin, udpout, udp, tcp, serial)")
+    raise UrlError(f"{url!r}: unknown scheme {scheme!r} (udpin, udpout, udp, tcp, tcpin, serial)")

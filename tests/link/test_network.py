@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -269,6 +270,7 @@ async def test_open_errors_are_link_errors():
         ("udpin://:70000", "out of range"),
         ("udpout://:14540", "destination host"),
         ("ftp://x:1", "unknown scheme"),
+        ("tcpin://:x", "not a number"),
         ("serial://", "device path"),
     ],
 )
@@ -282,3 +284,34 @@ def test_url_forms():
     assert parse_url("udpout://127.0.0.1:14550").scheme == "udpout"
     assert parse_url("serial:///dev/ttyACM0?baud=921600").port == 921600
     assert parse_url("serial:///dev/ttyACM0:115200").host == "/dev/ttyACM0"
+
+
+async def test_tcpin_accepts_vehicles_and_answers_each_connection():
+    async with Network(heartbeat_hz=20.0) as net:
+        t = await net.open("tcpin://127.0.0.1:0")
+        addr = t.local_address
+        assert addr is not None
+        streams = []
+        for sid in (1, 2):
+            reader, writer = await asyncio.open_connection(*addr)
+            mav = mavlink.MAVLink(None, srcSystem=sid, srcComponent=1)
+            writer.write(mav.heartbeat_encode(2, 12, 0, 0, 3, 3).pack(mav))
+            await writer.drain()
+            streams.append((reader, writer))
+        assert await until(lambda: 1 in net.vehicles and 2 in net.vehicles)
+        assert net.vehicles[1].peer != net.vehicles[2].peer
+        assert net.send_velocity_ned(2, (1.0, 0.0, 0.0))
+        parser = mavlink.MAVLink(None, 2, 1)
+        got: list[Any] = []
+
+        def seen(kind: str) -> bool:
+            return any(m.get_type() == kind for m in got)
+
+        async with asyncio.timeout(3.0):
+            while not (seen("SET_POSITION_TARGET_LOCAL_NED") and seen("HEARTBEAT")):
+                got += parser.parse_buffer(await streams[1][0].read(4096)) or []
+        sp = next(m for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+        assert sp.target_system == 2
+        assert any(m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS for m in got)
+        for _, w in streams:
+            w.close()
