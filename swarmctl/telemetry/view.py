@@ -15,6 +15,7 @@ at most ``refresh_hz`` (by snapshot time), so the control loop can call it every
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from types import TracebackType
 from typing import IO
 
@@ -64,48 +65,81 @@ def plain_line(snap: SwarmSnapshot, mission_name: str = "") -> str:
             f"compactness {snap.compactness_m:.1f} m  {_counts(snap)}  [{phase_text}]")
 
 
-# (title, width, right-aligned); the vehicle column's width follows the longest id
-_COLUMNS = (("sys", 4, True), ("phase", 9, False), ("mode", 10, False), ("arm", 3, False),
-            ("north m", 8, True), ("east m", 8, True), ("alt m", 6, True),
-            ("speed m/s", 9, True), ("nbrs", 4, True), ("link", 5, True), ("hb s", 5, True),
-            ("flags", 0, False))
+@dataclass(frozen=True)
+class _Column:
+    title: str
+    width: int
+    right: bool
+    keep: int      # on a narrow terminal the lowest ``keep`` goes first
 
 
-def _row(cells: tuple[str, ...], id_width: int) -> str:
-    parts = [cells[0].ljust(id_width)]
-    for (_, width, right), cell in zip(_COLUMNS, cells[1:], strict=True):
-        w = max(width, len(cell))
-        parts.append(cell.rjust(w) if right else cell.ljust(w))
-    return "  ".join(parts).rstrip()
+_COLUMNS = (
+    _Column("vehicle", 7, False, 99), _Column("sys", 3, True, 0),
+    _Column("phase", 7, False, 8), _Column("mode", 8, False, 5), _Column("arm", 3, False, 1),
+    _Column("north m", 7, True, 6), _Column("east m", 7, True, 6), _Column("alt m", 5, True, 7),
+    _Column("m/s", 4, True, 5), _Column("nbrs", 4, True, 3), _Column("link", 4, True, 4),
+    _Column("hb s", 4, True, 2), _Column("flags", 5, False, 9),
+)
 
 
-def render(snap: SwarmSnapshot, mission_name: str = "", max_rows: int = 40) -> Text:
+def _m(x: float) -> str:
+    return f"{round(x, 1) + 0.0:.1f}"  # + 0.0 turns -0.0 into 0.0
+
+
+def _cells(v: VehicleSnapshot) -> tuple[str, ...]:
+    n, e, d = v.position_ned_m
+    return (v.vehicle_id, str(v.system_id), v.phase, v.mode, "yes" if v.armed else "no",
+            _m(n), _m(e), _m(-d), _m(v.speed_m_s), str(v.neighbour_count),
+            f"{100 * v.link_quality:.0f}%", _m(v.heartbeat_age_s), vehicle_flags(v))
+
+
+def _layout(rows: list[tuple[str, ...]], width: int | None) -> list[tuple[int, int, bool]]:
+    """(column index, width, right) of the columns that fit in ``width`` characters."""
+    cols = [(i, max([c.width, len(c.title)] + [len(r[i]) for r in rows]), c.right)
+            for i, c in enumerate(_COLUMNS)]
+    if width is not None:
+        while len(cols) > 1 and sum(w for _, w, _ in cols) + 2 * (len(cols) - 1) > width:
+            cols.remove(min(cols, key=lambda col: _COLUMNS[col[0]].keep))
+    return cols
+
+
+def _line(cells: tuple[str, ...], layout: list[tuple[int, int, bool]]) -> str:
+    return "  ".join(cells[i].rjust(w) if right else cells[i].ljust(w)
+                     for i, w, right in layout).rstrip()
+
+
+def render(snap: SwarmSnapshot, mission_name: str = "", max_rows: int = 40,
+           width: int | None = None) -> Text:
     """The live view: a header line and one fixed-width line per vehicle (trouble first).
 
     Plain formatted lines in one Text, not a rich Table: a Table measures every cell
-    and costs about 1 ms per row to draw, which would stall the control loop.
+    and costs about 1 ms per row to draw, which would stall the control loop. On a
+    terminal narrower than the full table, the least useful columns are left out
+    (system id, armed, heartbeat age, neighbours, ...), never the flags.
     """
-    out = Text(no_wrap=True, overflow="ellipsis")
-    if mission_name:
-        out.append(f"{mission_name}  ", style="bold")
-    out.append(f"elapsed {snap.elapsed_s:.1f} s   phase {snap.phase or '-'}   "
-               f"waypoint {_waypoint(snap)}   compactness {snap.compactness_m:.1f} m   ")
-    out.append(_counts(snap) + "\n", style="bold")
     ordered = sorted(snap.vehicles, key=lambda v: (_trouble_rank(v), v.system_id))
     shown = ordered[:max_rows]
-    id_width = max([len("vehicle")] + [len(v.vehicle_id) for v in shown])
-    out.append(_row(("vehicle", *(c[0] for c in _COLUMNS)), id_width) + "\n", style="bold")
-    for v in shown:
-        n, e, d = v.position_ned_m
-        cells = (v.vehicle_id, str(v.system_id), v.phase, v.mode, "yes" if v.armed else "no",
-                 f"{n:.1f}", f"{e:.1f}", f"{-d:.1f}", f"{v.speed_m_s:.1f}",
-                 str(v.neighbour_count), f"{100 * v.link_quality:.0f}%",
-                 f"{v.heartbeat_age_s:.1f}", vehicle_flags(v))
-        style = "red" if v.crashed or v.lost else "yellow" if v.stale else ""
-        out.append(_row(cells, id_width) + "\n", style=style)
+    rows = [_cells(v) for v in shown]
+    layout = _layout(rows, width)
+    lines: list[tuple[str, str]] = [
+        (f"{mission_name}  {snap.elapsed_s:.1f} s  {snap.phase or '-'}  "
+         f"waypoint {_waypoint(snap)}  compactness {snap.compactness_m:.1f} m  "
+         f"{_counts(snap)}", "bold"),
+        (_line(tuple(c.title for c in _COLUMNS), layout), "bold"),
+    ]
+    for v, cells in zip(shown, rows, strict=True):
+        lines.append((_line(cells, layout),
+                      "red" if v.crashed or v.lost else "yellow" if v.stale else ""))
     if len(ordered) > max_rows:
-        out.append(f"... and {len(ordered) - max_rows} more vehicles\n", style="dim")
-    out.rstrip()
+        lines.append((f"... and {len(ordered) - max_rows} more vehicles", "dim"))
+    out = Text()
+    for k, (line, style) in enumerate(lines):
+        # cut here: rich wraps long lines even with no_wrap, which would scroll the view
+        if width is not None and len(line) > width:
+            line = line[: max(0, width - 1)] + "…"
+        out.append(line.strip() if k == 0 and not mission_name else line, style=style)
+        if k < len(lines) - 1:
+            out.append("\n")
     return out
 
 
@@ -170,8 +204,9 @@ class SwarmView:
 
     def _renderable(self, snap: SwarmSnapshot) -> Text:
         # leave room for the header, column titles and the "more" line
-        rows = max(5, self.console.size.height - 4)
-        return render(snap, self.mission_name, max_rows=rows)
+        size = self.console.size
+        return render(snap, self.mission_name, max_rows=max(5, size.height - 4),
+                      width=size.width)
 
     def _plain_events(self, snap: SwarmSnapshot) -> None:
         for v in snap.vehicles:

@@ -44,15 +44,27 @@ def test_render_shows_every_column_and_puts_trouble_first() -> None:
     snap = swarm(12.5, (vehicle(1), vehicle(2, stale=True), vehicle(3, lost=True)), wp=1)
     out = text_of(render(snap, "demo"))
     lines = out.splitlines()
-    assert "demo" in lines[0] and "elapsed 12.5 s" in lines[0] and "waypoint 2/2" in lines[0]
+    assert "demo" in lines[0] and "12.5 s" in lines[0] and "waypoint 2/2" in lines[0]
     assert "compactness 4.5 m" in lines[0] and "1 stale, 1 lost" in lines[0]
-    for title in ("vehicle", "phase", "mode", "north m", "alt m", "speed m/s", "nbrs", "link"):
+    for title in ("vehicle", "phase", "mode", "north m", "alt m", "m/s", "nbrs", "link", "flags"):
         assert title in lines[1]
     rows = [ln for ln in lines if ln.startswith("px4-")]
     assert [r.split()[0] for r in rows] == ["px4-3", "px4-2", "px4-1"]
     first = rows[2].split()
     # px4-1: north 0.0, east 3.0, alt 10.0, speed 5.0, 2 neighbours, 97 % link
     assert first[5:11] == ["0.0", "3.0", "10.0", "5.0", "2", "97%"]
+
+
+def test_render_drops_the_least_useful_columns_on_a_narrow_terminal() -> None:
+    snap = swarm(1.0, (vehicle(1), vehicle(2, lost=True)))
+    wide = text_of(render(snap, width=200)).splitlines()
+    narrow = text_of(render(snap, width=60), width=60).splitlines()
+    assert "sys" in wide[1] and "hb s" in wide[1]
+    titles = narrow[1].split()
+    assert "sys" not in titles and "hb" not in titles and "arm" not in titles
+    assert titles[0] == "vehicle" and titles[-1] == "flags"
+    assert all(len(line) <= 60 for line in narrow[1:])
+    assert narrow[2].split()[-1] == "lost"
 
 
 def test_render_caps_rows_for_big_swarms() -> None:
@@ -87,7 +99,7 @@ def test_live_view_on_a_terminal_redraws_at_most_refresh_hz() -> None:
         for k in range(21):  # 1 s at 20 Hz -> 3 draws (0, 0.5, 1.0)
             view.update(swarm(0.05 * k, (vehicle(1, north=float(k)),)))
     out = stream.getvalue()
-    assert out.count("elapsed") == 4  # + the final draw on close
+    assert out.count("compactness") == 4  # + the final draw on close
     assert "20.0" in out  # the last north position made it to the screen
 
 
