@@ -114,6 +114,9 @@ async def measure(n: int, seconds: float, rate_hz: float) -> dict[str, float]:
             for fv in flight.vehicles:
                 if fv.status != "flocking":
                     print(f"  {fv.spec.id}: {fv.status} in {fv.phase}: {fv.reason}", flush=True)
+            for problem in net.problems:
+                if "duplicate" in problem or "autopilot" in problem:
+                    print(f"  {problem}", flush=True)
             flight.request_stop("hold", reason="benchmark done")
             await asyncio.wait_for(task, 120.0)
     wall = wall1 - wall0
