@@ -581,3 +581,17 @@ def test_yaml_booleans_where_text_belongs_get_a_quoting_hint(tmp_path: Path) -> 
         load_mission(path)
     assert info.value.field == "vehicles[0].id"
     assert "got a boolean (true); put it in quotes" in info.value.reason
+
+
+def test_altitude_layers_in_a_template() -> None:
+    m = parse_mission(with_(vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
+                                       "port": 15000, "system_id": 1, "altitude_m": 8,
+                                       "altitude_step_m": 2.5}]))
+    assert [v.altitude_m for v in m.vehicles] == [8.0, 10.5, 13.0]
+    err = error_of(with_(vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
+                                    "port": 15000, "system_id": 1, "altitude_step_m": -6}]))
+    assert err.field == "vehicles[0].altitude_step_m" and "above 0" in err.reason
+    err = error_of(with_(geofence={"ceiling_m": 12},
+                         vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
+                                    "port": 15000, "system_id": 1, "altitude_step_m": 2}]))
+    assert err.field == "vehicles[0].altitude_m" and "v3: altitude 14 m" in err.reason

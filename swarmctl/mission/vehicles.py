@@ -101,6 +101,11 @@ def parse_vehicles(
         component_id = sec.integer("component_id", 1, minimum=1, maximum=255)
         autopilot = sec.choice("autopilot", AUTOPILOTS, default_autopilot)
         vehicle_alt = sec.number("altitude_m", altitude_m, minimum=0.0, exclusive_minimum=True)
+        # altitude layers within a template: vehicle i flies at altitude_m + i * step
+        step_m = sec.number("altitude_step_m", 0.0, minimum=-100.0, maximum=100.0)
+        if vehicle_alt + (count - 1) * step_m <= 0.0:
+            sec.fail("altitude_step_m", f"vehicle {count} would fly at "
+                     f"{vehicle_alt + (count - 1) * step_m:g} m; altitudes must stay above 0")
         if sec.has("signing_key"):
             sec.fail("signing_key", "inline keys are not allowed; use signing_key_file or "
                      "signing_key_env")
@@ -125,7 +130,7 @@ def parse_vehicles(
                     system_id=system_id_base + i,
                     component_id=component_id,
                     autopilot=cast(Any, autopilot),
-                    altitude_m=vehicle_alt,
+                    altitude_m=vehicle_alt + i * step_m,
                     signing_key=key,
                     signing_key_source=key_source,
                 )
