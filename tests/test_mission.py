@@ -595,3 +595,18 @@ def test_altitude_layers_in_a_template() -> None:
                          vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
                                     "port": 15000, "system_id": 1, "altitude_step_m": 2}]))
     assert err.field == "vehicles[0].altitude_m" and "v3: altitude 14 m" in err.reason
+
+
+@pytest.mark.parametrize(("path", "key", "expected"), [
+    ("", "waypoint", "waypoint: unknown key (did you mean 'waypoints'?)"),
+    ("vehicles[0]", "sytem_id", "vehicles[0].sytem_id: unknown key (did you mean 'system_id'?)"),
+    ("waypoints[0]", "north", "waypoints[0].north: unknown key (did you mean 'north_m'?)"),
+])
+def test_a_misspelt_required_key_is_reported_as_misspelt(path: str, key: str,
+                                                         expected: str) -> None:
+    d = base()
+    correct = {"": "waypoints", "vehicles[0]": "system_id", "waypoints[0]": "north_m"}[path]
+    node: Any = d if not path else (d["vehicles"][0] if path.startswith("v")
+                                    else d["waypoints"][0])
+    node[key] = node.pop(correct)
+    assert str(error_of(d)) == f"m.yaml: {expected}"

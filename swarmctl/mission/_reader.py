@@ -91,6 +91,13 @@ class Section:
             return None
         return Section(value, self.field(key), self.source)
 
+    def only(self, known: Sequence[str]) -> None:
+        """Reject unknown keys up front, so a misspelt key is reported as such rather
+        than as the required key it was meant to be."""
+        for key in self.data:
+            if key not in known:
+                self.fail(key, f"unknown key{suggestion(key, known)}")
+
     def finish(self, known_extra: Sequence[str] = ()) -> None:
         """Reject keys that were never read, suggesting the closest known key."""
         known = self._seen | set(known_extra)

@@ -51,7 +51,11 @@ DEFAULT_RANGE_M = 8.0
 DEFAULT_D_MIN_RATIO = 0.4
 DEFAULT_MAX_SPEED_M_S = 3.0
 
-_TOP_LEVEL_EXTRA = ("description",)
+TOP_LEVEL_KEYS = (
+    "name", "description", "origin", "altitude_m", "autopilot", "arrival_radius_m",
+    "control_rate_hz", "vehicles", "waypoints", "obstacles", "flocking", "failsafe",
+    "geofence", "end", "phases", "ground_station", "mqtt", "log", "sitl",
+)
 
 
 def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
@@ -63,6 +67,7 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
         fail("file", "this is an experiment file (world/swarm sections), not a flight mission; "
              "run it with `swarmctl experiment` (docs/experiments.md)", src)
 
+    top.only(TOP_LEVEL_KEYS)
     default_name = Path(source).stem if source is not None else "mission"
     name = top.string("name", default_name)
     if top.has("description"):
@@ -91,7 +96,7 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
     mqtt = _mqtt(top.section("mqtt"), name, control_rate_hz, base_dir)
     log = _log(top.section("log"))
     sitl = parse_sitl(top.section("sitl"), vehicles, obstacles, src)
-    top.finish(_TOP_LEVEL_EXTRA)
+    top.finish()
 
     mission = Mission(
         name=name,
@@ -132,6 +137,7 @@ def _waypoints(
             out.append(Waypoint(north, east, default_radius_m))
             continue
         sec = Section(entry, path, src)
+        sec.only(("north_m", "east_m", "lat_deg", "lon_deg", "arrival_radius_m", "name"))
         north, east = position_from_section(sec, origin)
         radius = sec.number("arrival_radius_m", default_radius_m, minimum=0.0,
                             exclusive_minimum=True)

@@ -17,6 +17,10 @@ from swarmctl.mission.schema import AUTOPILOTS, LinkUrl, VehicleSpec
 __all__ = ["DEFAULT_SERIAL_BAUD", "parse_link_url", "parse_vehicles", "read_secret"]
 
 DEFAULT_SERIAL_BAUD = 57600
+VEHICLE_KEYS = (
+    "id", "url", "system_id", "component_id", "autopilot", "altitude_m", "altitude_step_m",
+    "signing_key", "signing_key_file", "signing_key_env", "count", "port",
+)
 
 _HOST_PORT = re.compile(r"^(?P<host>\[[0-9a-fA-F:]+\]|[^:/\s]*):(?P<port>\d+)$")
 _SCHEME_ALIASES = {"udp": "udpin", "tcpout": "tcp"}
@@ -88,6 +92,7 @@ def parse_vehicles(
     for index, entry in enumerate(entries):
         path = f"vehicles[{index}]"
         sec = Section(entry, path, src)
+        sec.only(VEHICLE_KEYS)
         count = sec.integer("count", 1, minimum=1, maximum=1000)
         id_template = sec.string("id")
         url_template = sec.string("url")
