@@ -182,7 +182,15 @@ async def _serve(config: Any, quiet: bool, log_path: Path | None, log_rate_hz: f
                 f"sim rate {config.sim_rate_hz:g} Hz; Ctrl-C to stop",
                 flush=True,
             )
-        await stop.wait()
+        stopped = asyncio.create_task(stop.wait(), name="sitl-stop-signal")
+        waits: list[asyncio.Future[Any]] = [stopped]
+        if sim.step_task is not None:
+            waits.append(sim.step_task)
+        await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+        stopped.cancel()
+        if sim.step_task is not None and sim.step_task.done():
+            # The world step died (a bug, not a user error): say so and fail.
+            sim.step_task.result()
     if not quiet:
         crashes = len(sim.events)
         print(f"sitl-sim: stopped after {sim.time_s:.1f} s sim time, {crashes} crash(es)", flush=True)

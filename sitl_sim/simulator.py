@@ -12,7 +12,6 @@ calls :meth:`Simulator.advance`.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import functools
 import logging
 import math
@@ -171,8 +170,12 @@ class Simulator:
     async def stop(self) -> None:
         if self._task is not None:
             self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
+            try:
                 await self._task
+            except asyncio.CancelledError:
+                pass
+            except Exception:  # already surfaced through step_task by whoever watches it
+                log.debug("step loop had failed", exc_info=True)
             self._task = None
         for link in (*self.vehicle_links, self.shared_link, self.gcs_link):
             if link is not None:
@@ -224,6 +227,11 @@ class Simulator:
         return True
 
     # ------------------------------------------------------------------ ports and truth
+    @property
+    def step_task(self) -> asyncio.Task[None] | None:
+        """The paced step loop (None when unpaced); it only ends by cancellation or a bug."""
+        return self._task
+
     @property
     def vehicle_ports(self) -> list[int]:
         """Local UDP port of each vehicle's socket (per-vehicle mode)."""

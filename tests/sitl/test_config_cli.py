@@ -135,3 +135,23 @@ def test_the_documented_example_file_loads(tmp_path: Path) -> None:
     assert cfg.system_ids == (1, 2)
     assert len(cfg.obstacles) == 5 and len(cfg.faults) == 4
     assert cfg.failsafe.geofence_radius_m == 300 and cfg.signing_key is not None
+
+
+async def test_a_dying_step_loop_ends_the_cli_instead_of_hanging(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sitl_sim import cli
+    from sitl_sim.config import PortsConfig, SimConfig, VehicleConfig
+    from sitl_sim.simulator import Simulator
+
+    calls = {"n": 0}
+    real_step = Simulator.step
+
+    def failing_step(self: Simulator) -> None:
+        calls["n"] += 1
+        if calls["n"] > 5:
+            raise RuntimeError("boom in the world step")
+        real_step(self)
+
+    monkeypatch.setattr(Simulator, "step", failing_step)
+    cfg = SimConfig(vehicles=(VehicleConfig(1),), ports=PortsConfig(base_port=0), speedup=20)
+    with pytest.raises(RuntimeError, match="boom"):
+        await cli._serve(cfg, True, None, 1.0)
