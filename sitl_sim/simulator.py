@@ -218,6 +218,9 @@ class Simulator:
         """Wait (paced or not) until ``predicate()`` holds; False after ``timeout_sim_s`` of sim time."""
         deadline = self.time_s + timeout_sim_s
         while not predicate():
+            if self._task is not None and self._task.done():
+                self._task.result()  # re-raise what killed the step loop
+                raise RuntimeError("the step loop stopped")
             if self.time_s >= deadline:
                 return False
             if self.paced:
