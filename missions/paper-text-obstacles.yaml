@@ -2,7 +2,9 @@
 # did (compare missions/paper-obstacles.yaml; docs/results.md explains the differences):
 # T_s and T_a on both repulsive rules, no minimum speed, the conventional baseline
 # {5.2:5.2:2:1:1} with unit repulsions, an 8-unit collision distance, one update per
-# frame, and no episode dropped (a generous cap, capped episodes included).
+# frame, and no episode dropped (a generous cap, capped episodes included). One thing is
+# kept from the authors' program: drone-drone checks start at frame 50, otherwise drones
+# whose random starts are closer than 8 count as crashes at frame 1 (about 1 per episode).
 #   swarmctl experiment missions/paper-text-obstacles.yaml --scheme both --episodes 200
 name: paper-text-obstacles
 description: the paper's law and metric as written, 10 drones, 8 random diamonds
@@ -28,7 +30,7 @@ procedure:
   update: simultaneous
   order: command_first
   collision_distance: 8       # "collision distance 8 (drone diameter)"
-  drone_collisions_from_frame: 0
+  drone_collisions_from_frame: 50
   frame_cap: 3000
   capped_episodes: include
 episodes: 200

@@ -254,3 +254,12 @@ def test_scaled_paper_layout_is_the_same_layout_in_metres() -> None:
     centre = 0.25 * (a.points[0] + np.array([25.0, 0.0]))
     assert b.distance(centre[None])[0] == 0.0
     assert a.distance((4.0 * centre)[None])[0] > 9.0
+
+
+def test_sequential_trace_records_every_drone() -> None:
+    spec = _blind_spec(**{"procedure.update": "sequential"})
+    results, trace = run_episodes(spec, "adaptive", [0, 1], trace_episode=1)
+    assert trace is not None and trace.ticks == results[1].frames
+    mig = np.linalg.norm(trace.vectors["migration"], axis=-1)
+    assert np.allclose(mig[trace.active], 6.0)  # a lone drone: weight M, unit direction
+    assert np.all(mig[~trace.active] == 0.0)

@@ -14,6 +14,8 @@ $X missions/paper-obstacles.yaml --scheme both --episodes 200 --workers $W --jso
 $X missions/paper-free.yaml --scheme both --episodes 200 --workers $W --json "$OUT/free.json"
 # Fig. 2: the conventional weight sweep, 100 episodes per weight as in the paper.
 $X missions/paper-obstacles.yaml --scheme conventional --episodes 100 --sweep 4.0:6.0:0.4 --workers $W --json "$OUT/sweep.json"
+$X missions/paper-obstacles.yaml --scheme conventional --episodes 100 --sweep 4.0:6.0:0.4 --workers $W \
+   --set procedure.update=sequential --json "$OUT/sweep-sequential.json"
 
 # Variants that explain the differences.
 $X missions/paper-obstacles.yaml --episodes 200 --workers $W --set procedure.update=sequential --json "$OUT/obstacles-sequential.json"
@@ -27,6 +29,7 @@ $X missions/paper-obstacles.yaml --episodes 200 --workers $W --scheme convention
 $X missions/paper-obstacles.yaml --episodes 200 --workers $W --scheme conventional --set flocking.conventional_repulsion=unit \
    --json "$OUT/obstacles-conv48unit.json"
 $X missions/paper-text-obstacles.yaml --episodes 200 --workers $W --json "$OUT/text-obstacles.json"
+$X missions/paper-text-obstacles.yaml --episodes 200 --workers $W --set procedure.drone_collisions_from_frame=0 --json "$OUT/text-obstacles-frame0.json"
 $X missions/paper-text-obstacles.yaml --episodes 200 --workers $W --set world.obstacles.generator=none --json "$OUT/text-free.json"
 
 # Past the paper: metres with multicopter dynamics (and ideal), and 50 drones.

@@ -102,7 +102,6 @@ class _TraceRecorder:
 
     episode: int
     units: str
-    dt: float
     obstacle_points: FloatArray
 
     def __post_init__(self) -> None:
@@ -207,7 +206,7 @@ def run_episodes(
     recorder: _TraceRecorder | None = None
     if trace_episode is not None and trace_episode in set(idx.tolist()):
         pos_in = int(np.flatnonzero(idx == trace_episode)[0])
-        recorder = _TraceRecorder(trace_episode, spec.units, dt, fields[pos_in].points)
+        recorder = _TraceRecorder(trace_episode, spec.units, fields[pos_in].points)
 
     live = np.arange(b, dtype=np.intp)  # rows of the original batch still running
     comp_sum = np.zeros(b)
@@ -243,8 +242,9 @@ def run_episodes(
                 state = backend.step(state, out.velocity, dt, wind_arg, moving=active)
                 weights, vectors = out.weights, out.vectors
             else:
-                weights = {r: np.zeros((live.size, n)) for r in RULES}
-                vectors = {r: np.zeros_like(state.velocity) for r in RULES}
+                # Rule terms are only kept for a traced episode (they cost copies).
+                weights = {r: np.zeros((live.size, n)) for r in RULES} if trace_row is not None else {}
+                vectors = {r: np.zeros_like(state.velocity) for r in RULES} if trace_row is not None else {}
                 for i in range(n):
                     moving = active.copy()
                     moving[:, np.arange(n) != i] = False
@@ -256,9 +256,10 @@ def run_episodes(
                         eval_pos[:, i] += state.velocity[:, i] * dt
                     out = law(eval_pos, state.velocity, active)
                     state = backend.step(state, out.velocity, dt, wind_arg, moving=moving)
-                    for r in RULES:
-                        weights[r][:, i] = out.weights[r][:, i]
-                        vectors[r][:, i] = out.vectors[r][:, i]
+                    if trace_row is not None:
+                        for r in RULES:
+                            weights[r][trace_row, i] = out.weights[r][trace_row, i]
+                            vectors[r][trace_row, i] = out.vectors[r][trace_row, i]
             pos_e, vel_e = edges.apply(state.position, state.velocity)
             state = KinematicState(pos_e, vel_e)
             updates += 1
