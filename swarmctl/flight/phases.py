@@ -35,12 +35,13 @@ log = logging.getLogger(__name__)
 
 # Messages the controller needs, and at what rate (Hz); GLOBAL_POSITION_INT follows the control rate.
 # LOCAL_POSITION_NED only relates each EKF origin to the shared frame: a low rate does.
-# No ATTITUDE: GLOBAL_POSITION_INT.hdg places body-frame OBSTACLE_DISTANCE scans, and at
+# ATTITUDE is stopped: GLOBAL_POSITION_INT.hdg places body-frame OBSTACLE_DISTANCE scans, and at
 # 250 vehicles every stream costs ~10 us per message in pymavlink's decoder.
 _STREAMS_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 2.0,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.0,  # 0 = stop the stream (autopilots send it by default)
 }
 # Sensors that must be healthy when present: gyro, accel, GPS.
 _REQUIRED_SENSORS = 0x1 | 0x2 | 0x20

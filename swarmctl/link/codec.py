@@ -83,6 +83,43 @@ class Decoder:
                 good.append(msg)
         return good
 
+    def feed_datagram(self, data: bytes) -> list[MavMessage]:
+        """Decode one datagram: whole packets back to back, none continued in the next.
+
+        Framing here (MAVLink 2 length + signature flag, MAVLink 1 length) and
+        ``decode`` per packet (CRC, CRC_EXTRA, signature, fields: pymavlink) skip the
+        byte-at-a-time parser, which cost a third of the receive path at 250 vehicles.
+        Garbage resynchronises at the next start byte; a torn packet is counted bad.
+        """
+        out: list[MavMessage] = []
+        mav = self._mav
+        i, n = 0, len(data)
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD and i + 3 <= n:
+                length = data[i + 1] + 12 + (13 if data[i + 2] & 1 else 0)
+            elif magic == 0xFE and i + 2 <= n:
+                length = data[i + 1] + 8
+            else:
+                self.bad += 1
+                nxt = [j for j in (data.find(b"\xfd", i + 1), data.find(b"\xfe", i + 1)) if j >= 0]
+                if not nxt:
+                    break
+                i = min(nxt)
+                continue
+            if i + length > n:
+                self.bad += 1
+                break
+            try:
+                msg = mav.decode(bytearray(data[i : i + length]))
+            except Exception:  # bad CRC, bad signature, unpack error: one bad packet
+                self.bad += 1
+                i += 1  # resynchronise inside the rejected bytes
+                continue
+            out.append(msg)
+            i += length
+        return out
+
     def reset(self) -> None:
         """Forget a partial packet (datagram sources: a packet never spans datagrams)."""
         self._mav.buf = bytearray()

@@ -298,9 +298,7 @@ class Network:
         if decoder is None:
             decoder = self._decoders[dkey] = Decoder(self._signing_key)
         before = decoder.bad
-        msgs = decoder.feed(data)
-        if transport.is_datagram:
-            decoder.reset()  # a packet never spans datagrams: drop any torn tail
+        msgs = decoder.feed_datagram(data) if transport.is_datagram else decoder.feed(data)
         self.bad_packets += decoder.bad - before
         for msg in msgs:
             self._route(msg, transport, peer)

@@ -15,6 +15,7 @@ Parsing is pure (no sockets); the mission validator and the network share it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 __all__ = ["Endpoint", "UrlError", "parse_url"]
@@ -32,7 +33,7 @@ class Endpoint:
     host: str  # for serial: the device path
     port: int  # for serial: the baud rate
 
-    @property
+    @cached_property
     def key(self) -> str:
         """Canonical text: two vehicles whose keys match share one transport."""
         return f"{self.scheme}://{self.host}:{self.port}"
