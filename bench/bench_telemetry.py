@@ -23,6 +23,7 @@ import subprocess
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -88,23 +89,28 @@ async def mqtt_rate(n: int, port: int, seconds: float) -> dict[str, float]:
 
 
 async def ticker(seconds: float, on_tick: Callable[[int], object]) -> list[float]:
-    """A 20 Hz loop on absolute deadlines, like the control loop; returns each tick's lateness."""
+    """A 20 Hz loop on absolute deadlines, like the control loop; returns each tick's
+    lateness, then this process's CPU share (% of one core) over the run."""
     loop = asyncio.get_running_loop()
     late_s: list[float] = []
     start = loop.time()
+    cpu0 = time.process_time()
     for k in range(int(seconds * 20)):
         due = start + k * 0.05
         await asyncio.sleep(max(0.0, due - loop.time()))
         late_s.append(loop.time() - due)
         on_tick(k)
+    late_s.append(100.0 * (time.process_time() - cpu0) / (loop.time() - start))
     return late_s
 
 
 def late_figures(prefix: str, late_s: list[float]) -> dict[str, float]:
-    late = np.array(late_s) * 1e3
+    late = np.array(late_s[:-1]) * 1e3
+    cpu_pct = late_s[-1]  # ticker() appends the process's CPU share last
     return {f"{prefix}_p50_ms": float(np.percentile(late, 50)),
             f"{prefix}_p99_ms": float(np.percentile(late, 99)),
-            f"{prefix}_max_ms": float(late.max())}
+            f"{prefix}_max_ms": float(late.max()),
+            f"{prefix}_cpu_pct": cpu_pct}
 
 
 async def mqtt_stall(n: int, port: int, seconds: float, rate_hz: float) -> dict[str, float]:
@@ -118,7 +124,19 @@ async def mqtt_stall(n: int, port: int, seconds: float, rate_hz: float) -> dict[
         await asyncio.wait_for(bridge.connected.wait(), 10)
         with_mqtt = await ticker(seconds, lambda k: bridge.offer(
             SwarmSnapshot(k * 0.05, k * 0.05, snap.vehicles)))
-    return {**late_figures("tick_late_alone", alone), **late_figures("tick_late_mqtt", with_mqtt)}
+    one = replace(spec, vehicle_topics=False)
+    async with MqttBridge(one, [v.vehicle_id for v in snap.vehicles]) as bridge:
+        await asyncio.wait_for(bridge.connected.wait(), 10)
+        with_one = await ticker(seconds, lambda k: bridge.offer(
+            SwarmSnapshot(k * 0.05, k * 0.05, snap.vehicles)))
+    view = SwarmView("bench", console=Console(file=io.StringIO(), force_terminal=True,
+                                              width=160, height=50))
+    with view:
+        with_view = await ticker(seconds, lambda k: view.update(
+            SwarmSnapshot(k * 0.05, k * 0.05, snap.vehicles)))
+    return {**late_figures("tick_late_alone", alone), **late_figures("tick_late_mqtt", with_mqtt),
+            **late_figures("tick_late_mqtt_one_msg", with_one),
+            **late_figures("tick_late_view", with_view)}
 
 
 def run_case(n: int, calls: int, mqtt_port: int | None, tmp: Path) -> dict[str, Any]:

@@ -402,6 +402,9 @@ def test_mqtt_prefix_with_wildcard_and_rate_above_control_rate() -> None:
 def test_mqtt_defaults_use_the_mission_name() -> None:
     m = parse_mission(with_(name="my demo", mqtt={}))
     assert m.mqtt is not None and m.mqtt.topic_prefix == "swarmctl/my-demo"
+    assert m.mqtt.vehicle_topics
+    m = parse_mission(with_(mqtt={"vehicle_topics": False}))
+    assert m.mqtt is not None and not m.mqtt.vehicle_topics
 
 
 def test_phase_limits() -> None:

@@ -171,6 +171,7 @@ class MqttSpec:
     rate_hz: float = 2.0                  # telemetry publish rate
     commands: bool = True                 # subscribe <prefix>/command for operator commands
     qos: int = 0
+    vehicle_topics: bool = True           # also one message per vehicle per period
     username: str = ""
     # from password_file / password_env, never inline; repr=False keeps it out of logs
     password: str | None = field(default=None, repr=False)

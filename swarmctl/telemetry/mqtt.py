@@ -56,6 +56,10 @@ class Topics:
     def swarm_state(self) -> str:
         return f"{self.prefix}/swarm/state"
 
+    @property
+    def swarm_vehicles(self) -> str:
+        return f"{self.prefix}/swarm/vehicles"
+
     def vehicle_state(self, vehicle_id: str) -> str:
         return f"{self.prefix}/vehicles/{vehicle_id}/state"
 
@@ -88,7 +92,7 @@ class BridgeStats:
     offered: int = 0          # snapshots handed to offer()
     accepted: int = 0         # kept by the rate limit
     dropped: int = 0          # accepted but pushed out of the full queue (drop-oldest)
-    published: int = 0        # snapshots published (each = 1 + vehicles messages)
+    published: int = 0        # snapshots published (2 messages + 1 per vehicle topic)
     messages: int = 0         # MQTT messages published
     connects: int = 0
     connect_failures: int = 0
@@ -247,15 +251,26 @@ class MqttBridge:
     async def _publish_snapshot(self, client: aiomqtt.Client, snap: SwarmSnapshot) -> None:
         qos = self.spec.qos
         await client.publish(self.topics.swarm_state, swarm_payload(snap), qos=qos)
+        bodies: list[str] = []
         for k, v in enumerate(snap.vehicles):
-            await client.publish(self.topics.vehicle_state(v.vehicle_id),
-                                 vehicle_payload(v, snap.time_s), qos=qos)
-            if k % _YIELD_EVERY == _YIELD_EVERY - 1:
-                # a QoS 0 publish completes without suspending: without this, 250 vehicles
-                # would hold the event loop (and the control tick) for tens of milliseconds
+            body = vehicle_payload(v, snap.time_s)
+            bodies.append(body)
+            if self.spec.vehicle_topics:
+                await client.publish(self.topics.vehicle_state(v.vehicle_id), body, qos=qos)
+                self.stats.messages += 1
+                if k % _YIELD_EVERY == _YIELD_EVERY - 1:
+                    # a QoS 0 publish completes without suspending (one socket write each):
+                    # without this, 250 vehicles would hold the event loop, and the control
+                    # tick, for tens of milliseconds
+                    await asyncio.sleep(0)
+            elif k % (8 * _YIELD_EVERY) == 8 * _YIELD_EVERY - 1:
                 await asyncio.sleep(0)
+        # every vehicle in one message: one socket write however big the swarm
+        await client.publish(self.topics.swarm_vehicles,
+                             f'{{"time_s":{dumps(snap.time_s)},"vehicles":[{",".join(bodies)}]}}',
+                             qos=qos)
         self.stats.published += 1
-        self.stats.messages += 1 + len(snap.vehicles)
+        self.stats.messages += 2
 
     def _status(self, online: bool, reason: str = "") -> str:
         body: dict[str, Any] = {

@@ -105,7 +105,10 @@ async def test_publishes_swarm_and_vehicle_state_at_the_configured_rate(
     assert v["position_ned_m"] == [0.0, 2.0, -10.0]
     assert v["speed_m_s"] == pytest.approx(2.0)
     assert v["mode"] == "OFFBOARD" and v["time_s"] == pytest.approx(1.0)
-    assert bridge.stats.published == 3 and bridge.stats.messages == 9
+    everyone = rec.payloads(f"{PREFIX}/swarm/vehicles")
+    assert [e["time_s"] for e in everyone] == [0.0, 0.5, 1.0]
+    assert everyone[2]["vehicles"][1] == rec.payloads(f"{PREFIX}/vehicles/px4-2/state")[2]
+    assert bridge.stats.published == 3 and bridge.stats.messages == 12
     assert bridge.stats.offered == 21 and bridge.stats.dropped == 0
 
 
@@ -332,3 +335,17 @@ async def test_a_failing_command_handler_does_not_break_the_bridge(
     assert [c.action for c in got] == ["land", "hold"]
     assert bridge.stats.connects == 1 and bridge.stats.connect_failures == 0
     assert sum("handler failed" in r.getMessage() for r in caplog.records) == 2
+
+
+async def test_without_vehicle_topics_one_message_carries_every_vehicle(
+        mosquitto: MosquittoBroker) -> None:
+    async with recorder(mosquitto) as rec, MqttBridge(
+            spec_for(mosquitto, vehicle_topics=False), IDS) as bridge:
+        await asyncio.wait_for(bridge.connected.wait(), DEADLINE_S)
+        bridge.offer(snapshot(2.0))
+        await rec.wait_for(lambda: bool(rec.payloads(f"{PREFIX}/swarm/vehicles")))
+    assert not any("/vehicles/px4" in t for t, _, _ in rec.messages)
+    body = rec.payloads(f"{PREFIX}/swarm/vehicles")[0]
+    assert [v["vehicle_id"] for v in body["vehicles"]] == list(IDS)
+    assert body["time_s"] == 2.0 and body["vehicles"][0]["time_s"] == 2.0
+    assert bridge.stats.messages == 2
