@@ -263,3 +263,24 @@ def test_sequential_trace_records_every_drone() -> None:
     mig = np.linalg.norm(trace.vectors["migration"], axis=-1)
     assert np.allclose(mig[trace.active], 6.0)  # a lone drone: weight M, unit direction
     assert np.all(mig[~trace.active] == 0.0)
+
+
+@pytest.mark.parametrize("update", ["simultaneous", "sequential"])
+def test_obstacle_culling_is_exact(update: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The law sees only nearby obstacle points; with every point instead, not one
+    episode may differ (the dynamics are chaotic, so any missed point would show)."""
+    import swarmctl.experiment.episodes as ep
+
+    data = spec_to_dict(load_experiment("missions/paper-obstacles.yaml"))
+    data["procedure"]["update"] = update
+    data["swarm"]["drones"] = 5 if update == "sequential" else 10
+    spec = spec_from_dict(data)
+    culled, _ = run_episodes(spec, "adaptive", range(3))
+    original = ep._Candidates.__init__
+
+    def everything(self: Any, points: Any, radius: float, margin: float) -> None:
+        original(self, points, radius, margin=1e7)  # the candidate radius covers the world
+
+    monkeypatch.setattr(ep._Candidates, "__init__", everything)
+    full, _ = run_episodes(spec, "adaptive", range(3))
+    assert culled == full

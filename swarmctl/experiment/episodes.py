@@ -87,9 +87,15 @@ class _Candidates:
         self.points = pts.reshape(live, kc, 2)
         self.reference = position[..., :2].copy()
 
-    def stale(self, position: FloatArray, active: BoolArray) -> bool:
-        moved = np.linalg.norm(position[..., :2] - self.reference, axis=-1)
-        return bool(np.any(moved[active] > self.margin))
+    def stale(self, position: FloatArray, velocity: FloatArray, active: BoolArray, dt: float) -> bool:
+        """True once a drone may be evaluated more than ``margin`` from where it was at the
+        last refresh: its displacement so far plus the step it can take before (or, in
+        the move-first order, for) its next evaluation, with a factor 2 of slack."""
+        if not active.any():
+            return False
+        moved = np.linalg.norm(position[..., :2] - self.reference, axis=-1)[active]
+        speed = np.linalg.norm(velocity[..., :2], axis=-1)[active]
+        return bool(moved.max() + 2.0 * speed.max() * dt > self.margin)
 
     def keep(self, rows: NDArray[np.intp]) -> None:
         self.points = self.points[rows]
@@ -201,7 +207,7 @@ def run_episodes(
         for i, f in enumerate(fields):
             pts[i, : f.points.shape[0]] = f.points
         reach = max(params.avoidance_range, cd)
-        cands = _Candidates(pts, reach, margin=0.5 * reach)
+        cands = _Candidates(pts, reach, margin=0.25 * reach)  # fastest of 0.1, 0.25, 0.5
 
     recorder: _TraceRecorder | None = None
     if trace_episode is not None and trace_episode in set(idx.tolist()):
@@ -229,7 +235,7 @@ def run_episodes(
     while live.size:
         frame += 1
         for _ in range(proc.updates_per_frame):
-            if cands is not None and cands.stale(state.position, active):
+            if cands is not None and cands.stale(state.position, state.velocity, active, dt):
                 cands.refresh(live, state.position, active)
             trace_row = (
                 int(np.flatnonzero(idx[live] == recorder.episode)[0])
