@@ -211,3 +211,17 @@ def test_flight_log_paths_are_named_after_mission_and_utc_start(tmp_path: Path) 
     assert paths.tlog == tmp_path / "paper-metres-20260102-030405.tlog"
     assert paths.trace.name == "paper-metres-20260102-030405.trace.npz"
     assert paths.summary.name == "paper-metres-20260102-030405.summary.json"
+
+
+def test_swarmctl_plot_draws_a_recorded_flight_trace(tmp_path: Path) -> None:
+    from swarmctl.cli import main
+
+    rec = TraceRecorder(("a", "b", "c", "d"), obstacle_points_ne_m=np.array([[20.0, 0.0]]),
+                        altitude_m=10.0)
+    for t in _ticks(12):
+        rec(t)
+    path = rec.save(tmp_path / "flight.trace.npz")
+    assert main(["plot", str(path), "--out", str(tmp_path / "figs")]) == 0
+    pngs = sorted(p.name for p in (tmp_path / "figs").glob("*.png"))
+    assert pngs == ["flight.trace-rules-d0.png", "flight.trace-trajectories.png"]
+    assert all((tmp_path / "figs" / p).stat().st_size > 10_000 for p in pngs)
