@@ -62,7 +62,7 @@ def test_any_single_change_gives_a_mission_or_one_mission_error(
     assert isinstance(result, Mission)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(value=yaml_values)
 def test_any_document_that_is_not_a_mission_is_one_mission_error(value: Any) -> None:
     try:

@@ -245,4 +245,6 @@ def _quote_hint(value: Any) -> str:
 
 
 def _join(path: str, key: str) -> str:
+    if not key.isprintable() or not key.strip() or key != key.strip():
+        key = repr(key)  # a key with a newline or odd spaces must not break the one line
     return f"{path}.{key}" if path else key
