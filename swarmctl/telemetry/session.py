@@ -76,7 +76,8 @@ class FlightTelemetry:
         self.trace: TraceRecorder | None = None
         self.view: SwarmView | None = (SwarmView(mission.name, stream=self.stream, live=live)
                                        if view else None)
-        self.accumulator = SummaryAccumulator(mission.name, self.started)
+        self.accumulator = SummaryAccumulator(
+            mission.name, self.started, conflict_distance_m=mission.failsafe.min_separation_m)
         self.bridge: Any = None  # MqttBridge, imported only when the mission uses MQTT
         self.summary: FlightSummary | None = None
 

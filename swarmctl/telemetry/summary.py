@@ -1,12 +1,14 @@
 """The end-of-flight summary: per-vehicle outcomes and swarm figures, on screen and as JSON.
 
 :class:`SummaryAccumulator` watches the stream of snapshots (cheap: the separation
-is a nearest-neighbour query over the flying vehicles) and :meth:`SummaryAccumulator.finish`
-builds a :class:`FlightSummary`: arrivals, crashed and lost vehicles (flags are
-sticky: a vehicle lost once is reported lost, with when), mean compactness, the
-minimum separation between flying vehicles (k-d tree), duration, waypoints reached and,
-when given, the control loop's tick timing. The controller may pass its own
-per-tick figures (it sees every tick; the accumulator may see fewer).
+is a nearest-neighbour query over the flying vehicles) and
+:meth:`SummaryAccumulator.finish` builds a :class:`FlightSummary`: arrivals,
+crashed and lost vehicles (flags are sticky: a vehicle lost once is reported
+lost, with when), mean compactness, the minimum separation between flying
+vehicles, the pairs that came closer than ``conflict_distance_m`` (the mission's
+failsafe.min_separation_m), duration, waypoints reached and, when given, the
+control loop's tick timing. The controller may pass its own per-tick figures (it
+sees every tick; the accumulator may see fewer).
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ class FlightSummary:
     waypoint_count: int
     timing: Mapping[str, float] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    # pairs of flying vehicles seen closer than failsafe.min_separation_m: (a, b, closest m)
+    conflicts: tuple[tuple[str, str, float], ...] = ()
+    conflict_distance_m: float = 0.0
 
     @property
     def arrived(self) -> tuple[str, ...]:
@@ -96,6 +101,8 @@ class FlightSummary:
             "waypoint_count": self.waypoint_count,
             "timing": dict(self.timing),
             "notes": list(self.notes),
+            "conflict_distance_m": self.conflict_distance_m,
+            "conflicts": [{"vehicles": [a, b], "closest_m": d} for a, b, d in self.conflicts],
             "vehicles": [
                 {
                     "vehicle_id": v.vehicle_id,
@@ -142,6 +149,12 @@ class FlightSummary:
             f"  mean compactness {comp}, min separation {sep}",
             f"  waypoints {self.waypoints_reached}/{self.waypoint_count}",
         ]
+        if self.conflicts:
+            worst = sorted(self.conflicts, key=lambda c: c[2])[:3]
+            lines.append(f"  separation conflicts: {len(self.conflicts)} pair(s) closer than "
+                         f"{self.conflict_distance_m:g} m ("
+                         + ", ".join(f"{a}/{b} {d:.2f} m" for a, b, d in worst)
+                         + (", ..." if len(self.conflicts) > 3 else "") + ")")
         others = [v for v in self.vehicles if not v.arrived or v.crashed or v.lost or v.note]
         lines += [f"  {v.vehicle_id}: {v.outcome}, ended in {v.final_phase}"
                   + (f" ({v.note})" if v.note else "") for v in others]
@@ -160,8 +173,11 @@ class FlightSummary:
 class SummaryAccumulator:
     """Feed every snapshot (or every few) with ``observe``; ``finish`` builds the summary."""
 
-    def __init__(self, mission: str, started: datetime | None = None) -> None:
+    def __init__(self, mission: str, started: datetime | None = None, *,
+                 conflict_distance_m: float = 0.0) -> None:
         self.mission = mission
+        self.conflict_distance_m = conflict_distance_m  # failsafe.min_separation_m
+        self._conflicts: dict[tuple[str, str], float] = {}
         self.started = (started or datetime.now(UTC)).astimezone(UTC)
         self.latest: SwarmSnapshot | None = None
         self._arrived: set[str] = set()
@@ -188,8 +204,14 @@ class SummaryAccumulator:
                 self._compactness_count += 1
             pos = np.array([v.position_ned_m for v in flying], dtype=np.float64)
             # nearest-neighbour distances by k-d tree: O(N log N), not O(N^2), at 250 vehicles
-            nearest, _ = cKDTree(pos).query(pos, k=2)
+            tree = cKDTree(pos)
+            nearest, _ = tree.query(pos, k=2)
             self._min_separation_m = min(self._min_separation_m, float(nearest[:, 1].min()))
+            if self.conflict_distance_m > 0.0:
+                for i, j in tree.query_pairs(self.conflict_distance_m):
+                    a, b = sorted((flying[i].vehicle_id, flying[j].vehicle_id))
+                    gap = float(np.linalg.norm(pos[i] - pos[j]))
+                    self._conflicts[(a, b)] = min(gap, self._conflicts.get((a, b), math.inf))
         # waypoint_index k means waypoints 0..k-1 were reached; the controller leaves it on
         # the last one and marks vehicles arrived when the flock's centre reaches that
         reached = snap.waypoint_count if self._arrived else snap.waypoint_index
@@ -243,6 +265,8 @@ class SummaryAccumulator:
             waypoint_count=count,
             timing=dict(timing or {}),
             notes=notes,
+            conflicts=tuple((a, b, d) for (a, b), d in sorted(self._conflicts.items())),
+            conflict_distance_m=self.conflict_distance_m,
         )
 
 

@@ -168,3 +168,23 @@ def test_summary_write_failure_is_one_user_error(tmp_path: Path) -> None:
     s = SummaryAccumulator("x").finish()
     with pytest.raises(UserError, match="cannot write the summary"):
         s.write_json(tmp_path / "f" / "s.json")
+
+
+def test_pairs_closer_than_the_mission_minimum_are_reported_as_conflicts() -> None:
+    acc = SummaryAccumulator("x", conflict_distance_m=1.5)
+    near = VehicleSnapshot("px4-2", 2, "flock", "OFFBOARD", True, (0.0, 4.0, -10.0),
+                           (0.0, 0.0, 0.0))
+    nearer = VehicleSnapshot("px4-2", 2, "flock", "OFFBOARD", True, (0.0, 3.8, -10.0),
+                             (0.0, 0.0, 0.0))
+    grounded = VehicleSnapshot("px4-3", 3, "flock", "OFFBOARD", False, (0.0, 3.1, -10.0),
+                               (0.0, 0.0, 0.0))
+    acc.observe(swarm(0.0, (vehicle(1), vehicle(2))))     # 3 m apart: fine
+    acc.observe(swarm(1.0, (vehicle(1), near, grounded)))  # px4-1 at east 3.0: 1.0 m
+    acc.observe(swarm(2.0, (vehicle(1), nearer, grounded)))  # 0.8 m; px4-3 is disarmed
+    s = acc.finish()
+    assert [c[:2] for c in s.conflicts] == [("px4-1", "px4-2")]
+    assert s.conflicts[0][2] == pytest.approx(0.8)
+    assert "separation conflicts: 1 pair(s) closer than 1.5 m (px4-1/px4-2 0.80 m)" in s.text()
+    d = json.loads(s.to_json())
+    assert d["conflicts"] == [{"vehicles": ["px4-1", "px4-2"], "closest_m": pytest.approx(0.8)}]
+    assert SummaryAccumulator("y").finish().conflicts == ()
