@@ -145,3 +145,13 @@ async def test_operator_stop_during_flock_lands_everyone():
     assert all(not f.armed for f in fakes)
     assert all(v.status == "done" for v in report.vehicles)
     assert all(f.north_m > 0.5 for f in fakes)  # they did flock north before the stop
+
+
+async def test_abort_on_vehicle_failure_stops_the_mission_and_lands_the_rest():
+    ports = _free_udp_ports(2)
+    mission = _mission(ports, failsafe={"abort_on_vehicle_failure": True})
+    report, fakes, _ = await _fly(mission, [{}, {"absent": True}], ports)
+    assert not report.completed
+    assert "v2 failed connect; mission aborts" in report.stop_reason
+    assert report.vehicles[1].status == "failed"
+    assert not fakes[0].armed and fakes[0].up_m == 0.0  # v1 never flew, or landed

@@ -418,7 +418,12 @@ class Flight:
     async def _end_all(self) -> None:
         action = self._stop_action or self.mission.end
         mode: GenericMode = {"land": "land", "hold": "hold", "rtl": "return"}[action]  # type: ignore[assignment]
-        targets = [fv for fv in self.vehicles if fv.streaming or fv.status in ("stale", "fenced")]
+        # Also anything armed: a vehicle stopped mid-arm or mid-takeoff must come down too.
+        targets = [
+            fv
+            for fv in self.vehicles
+            if fv.streaming or fv.status in ("stale", "fenced") or fv.state.armed
+        ]
         await asyncio.gather(*(self._end(fv, mode) for fv in targets), return_exceptions=True)
 
     async def _end(self, fv: FlockVehicle, mode: GenericMode) -> None:
@@ -430,7 +435,7 @@ class Flight:
         try:
             await self._phase(fv, "land" if mode == "land" else "end",
                               lambda f, _lim: self._finish(f, mode, limit))  # fmt: skip
-            if not held:
+            if not held and fv.status != "failed":  # a failed vehicle stays reported failed
                 fv.status = "done"
         except _PhaseError as err:
             fv.reason = fv.reason or str(err)

@@ -52,6 +52,8 @@ async def test_shared_port_mission_one_link_many_system_ids():
     assert len(peers) == 1  # all heard through one SITL socket, routed by system id
     assert all(v.arrived for v in report.vehicles)
     assert all(v.setpoints_sent > 100 for v in report.vehicles)
+    # OBSTACLE_DISTANCE scans of the circle reached the avoidance rule's inputs.
+    assert any(fv.state.sensed is not None and fv.state.sensed.distance_m.size for fv in flight.vehicles)
     assert sim.events == []
 
 
