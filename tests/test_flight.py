@@ -155,3 +155,15 @@ async def test_abort_on_vehicle_failure_stops_the_mission_and_lands_the_rest():
     assert "v2 failed connect; mission aborts" in report.stop_reason
     assert report.vehicles[1].status == "failed"
     assert not fakes[0].armed and fakes[0].up_m == 0.0  # v1 never flew, or landed
+
+
+async def test_end_action_hold_puts_px4_in_auto_loiter():
+    ports = _free_udp_ports(1)
+    mission = _mission(ports, end="hold")
+    report, fakes, _ = await _fly(mission, [{}], ports)
+    assert report.completed
+    v = report.vehicles[0]
+    assert v.status == "done" and v.phases[-1].phase == "hold" and v.phases[-1].ok
+    assert fakes[0].mode_requests[-1] == (129.0, 4.0, 3.0)  # AUTO.LOITER, still armed
+    assert fakes[0].armed and fakes[0].up_m > 2.0
+    assert report.problems == []

@@ -219,6 +219,7 @@ class Flight:
         stop_wait: asyncio.Future[Any] = asyncio.create_task(self._stop.wait())
         gathered: asyncio.Future[Any] = asyncio.gather(*tasks, return_exceptions=True)
         abort = self.mission.failsafe.abort_on_vehicle_failure
+        gathered.add_done_callback(self._log_prepare_errors)
         while not gathered.done():
             await asyncio.wait([gathered, stop_wait], return_when=asyncio.FIRST_COMPLETED)
             if stop_wait.done() or (abort and any(fv.status == "failed" for fv in self.vehicles)):
@@ -228,6 +229,14 @@ class Flight:
                     await gathered
                 break
         stop_wait.cancel()
+
+    def _log_prepare_errors(self, gathered: asyncio.Future[Any]) -> None:
+        if gathered.cancelled():
+            return
+        for r in gathered.result():
+            if isinstance(r, Exception):
+                log.error("preparing a vehicle failed", exc_info=r)
+                self.network.report(f"preparing a vehicle failed: {r!r}")
 
     async def _prepare(self, fv: FlockVehicle) -> None:
         """Connect, preflight, (GUIDED,) arm, take off, stream, (OFFBOARD): ends 'flocking'."""
@@ -258,9 +267,10 @@ class Flight:
         fv: FlockVehicle,
         name: str,
         body: Callable[[FlockVehicle, PhaseLimit], Awaitable[tuple[int, str]]],
+        limit_of: str | None = None,
     ) -> None:
         fv.phase = name
-        limit = self.mission.phases.get(name)
+        limit = self.mission.phases.get(limit_of or name)
         t0 = self.clock.now()
         try:
             attempts, detail = await body(fv, limit)
@@ -424,7 +434,13 @@ class Flight:
             for fv in self.vehicles
             if fv.streaming or fv.status in ("stale", "fenced") or fv.state.armed
         ]
-        await asyncio.gather(*(self._end(fv, mode) for fv in targets), return_exceptions=True)
+        results = await asyncio.gather(
+            *(self._end(fv, mode) for fv in targets), return_exceptions=True
+        )
+        for fv, r in zip(targets, results, strict=True):
+            if isinstance(r, Exception):  # a bug, not a vehicle's refusal: say so loudly
+                log.error("%s: ending the flight failed", fv.spec.id, exc_info=r)
+                self.network.report(f"{fv.spec.id}: ending the flight failed: {r!r}")
 
     async def _end(self, fv: FlockVehicle, mode: GenericMode) -> None:
         held = fv.status in ("stale", "fenced")
@@ -433,8 +449,8 @@ class Flight:
             # Unreachable or already acting on a failsafe: one try, short.
             limit = PhaseLimit(min(limit.timeout_s, 2.0), 0)
         try:
-            await self._phase(fv, "land" if mode == "land" else "end",
-                              lambda f, _lim: self._finish(f, mode, limit))  # fmt: skip
+            # Results name the action (land / hold / return); limits come from phases.mode.
+            await self._phase(fv, mode, lambda f, _lim: self._finish(f, mode, limit), "mode")
             if not held and fv.status != "failed":  # a failed vehicle stays reported failed
                 fv.status = "done"
         except _PhaseError as err:
