@@ -59,6 +59,12 @@ class Encoder:
         return data
 
 
+def _next_start(data: bytes, start: int) -> int:
+    """Index of the next MAVLink start byte at or after ``start``; len(data) if none."""
+    found = [j for j in (data.find(b"\xfd", start), data.find(b"\xfe", start)) if j >= 0]
+    return min(found) if found else len(data)
+
+
 class Decoder:
     """Decodes bytes from one source; counts packets it had to discard."""
 
@@ -102,10 +108,7 @@ class Decoder:
                 length = data[i + 1] + 8
             else:
                 self.bad += 1
-                nxt = [j for j in (data.find(b"\xfd", i + 1), data.find(b"\xfe", i + 1)) if j >= 0]
-                if not nxt:
-                    break
-                i = min(nxt)
+                i = _next_start(data, i + 1)
                 continue
             if i + length > n:
                 self.bad += 1
@@ -114,7 +117,7 @@ class Decoder:
                 msg = mav.decode(bytearray(data[i : i + length]))
             except Exception:  # bad CRC, bad signature, unpack error: one bad packet
                 self.bad += 1
-                i += 1  # resynchronise inside the rejected bytes
+                i = _next_start(data, i + 1)  # resynchronise inside the rejected bytes
                 continue
             out.append(msg)
             i += length
