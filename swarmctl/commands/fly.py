@@ -72,13 +72,13 @@ def _signing_key(mission: Any) -> bytes | None:
 
 
 @contextlib.asynccontextmanager
-async def _maybe_sitl(mission: Any, enabled: bool, work_dir: Path) -> AsyncIterator[None]:
-    if not enabled:
+async def _maybe_sitl(config: dict[str, Any] | None, work_dir: Path) -> AsyncIterator[None]:
+    if config is None:
         yield
         return
-    from swarmctl.flight.sitl import SitlProcess, sitl_config
+    from swarmctl.flight.sitl import SitlProcess
 
-    async with SitlProcess(sitl_config(mission, work_dir), work_dir):
+    async with SitlProcess(config, work_dir):
         yield
 
 
@@ -98,6 +98,12 @@ async def fly(
 
     if sitl and mission.sitl is None:
         raise MissionError("sitl", "this mission has no sitl section; --sitl needs one")
+    sitl_cfg: dict[str, Any] | None = None
+    if sitl:
+        from swarmctl.flight.sitl import sitl_config
+
+        # Before any log file exists: a mission the SITL cannot play is one line, nothing else.
+        sitl_cfg = sitl_config(mission, mission.log.directory)
     speed = mission.sitl.speedup if sitl and mission.sitl is not None else 1.0
     clock = ScaledClock(speed)
     gs = mission.ground_station
@@ -150,7 +156,7 @@ async def fly(
     try:
         async with FlightTelemetry(mission, summary_path=summary_path, view=view) as telemetry:
             telemetry.attach(network=net, loop=flight.loop)
-            async with _maybe_sitl(mission, sitl, telemetry.paths.tlog.parent), net:
+            async with _maybe_sitl(sitl_cfg, mission.log.directory), net:
                 snap_task = asyncio.create_task(snapshots(telemetry), name="snapshots")
                 try:
                     report = await flight.run()
