@@ -409,6 +409,9 @@ class Flight:
     async def _flock(self) -> None:
         self.loop.flocking = True
         self._flock_t0 = self.clock.now()
+        log.info(
+            "flocking with %d vehicle(s)", sum(fv.status == "flocking" for fv in self.vehicles)
+        )
         timeout_s = self.mission.phases.flock.timeout_s
         while not self._stop.is_set():
             if self.loop.done:

@@ -29,12 +29,23 @@ def _mission_file(tmp_path: Path, **changes) -> Path:
     return path
 
 
-def _fly(path: Path, summary: Path) -> subprocess.Popen[str]:
+def _fly(path: Path, summary: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "swarmctl", "fly", str(path), "--sitl", "--no-view",
-         "--summary", str(summary)],
+         "--summary", str(summary), *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+
+
+def _wait_for_flocking(proc: subprocess.Popen[str]) -> list[str]:
+    """Read the -v log until the flock phase starts (the vehicles are airborne then)."""
+    assert proc.stderr is not None
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if "flocking with" in line:
+            return lines
+    raise AssertionError("flight ended before flocking: " + "".join(lines[-5:]))
 
 
 def test_fly_sitl_completes_and_writes_summary_tlog_and_trace(tmp_path):
@@ -82,8 +93,8 @@ def test_ctrl_c_lands_everyone_then_exits(tmp_path):
 
 def test_second_ctrl_c_exits_at_once(tmp_path):
     path = _mission_file(tmp_path)
-    proc = _fly(path, tmp_path / "summary.json")
-    time.sleep(9.0)  # airborne: the first Ctrl-C starts a landing that takes seconds
+    proc = _fly(path, tmp_path / "summary.json", "-v")
+    _wait_for_flocking(proc)  # airborne: the first Ctrl-C starts a landing that takes seconds
     proc.send_signal(signal.SIGINT)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
