@@ -167,3 +167,15 @@ async def test_end_action_hold_puts_px4_in_auto_loiter():
     assert fakes[0].mode_requests[-1] == (129.0, 4.0, 3.0)  # AUTO.LOITER, still armed
     assert fakes[0].armed and fakes[0].up_m > 2.0
     assert report.problems == []
+
+
+async def test_vehicle_with_the_wrong_autopilot_fails_connect():
+    ports = _free_udp_ports(2)
+    mission = _mission(ports)  # both px4
+    report, _, _ = await _fly(mission, [{}, {"flavour": "ardupilot"}], ports)
+    assert report.completed
+    wrong = report.vehicles[1]
+    assert wrong.status == "failed" and [p.phase for p in wrong.phases] == ["connect"]
+    assert "is not px4" in wrong.reason
+    assert any("not the expected 12" in p for p in report.problems)
+    assert report.vehicles[0].arrived
