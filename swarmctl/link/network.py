@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
-from swarmctl.errors import LinkError
 from swarmctl.link.clock import Clock, WallClock
 from swarmctl.link.codec import Decoder, Encoder, MavMessage, mavlink
 from swarmctl.link.transport import Peer, Transport, open_transport
@@ -504,11 +503,4 @@ class Network:
                 return False
             await self.clock.sleep(poll_s)
         return True
-
-
-def require_heard(net: Network, system_id: int) -> VehicleState:
-    v = net.vehicles.get(system_id)
-    if v is None or v.transport is None:
-        raise LinkError("not heard on any link", system_id)
-    return v
 
