@@ -136,9 +136,7 @@ async def fly(
 
     def on_command(cmd: Any) -> None:
         try:
-            if cmd.action == "resume":
-                log.warning("operator command 'resume' is not supported by the controller; ignored")
-            elif cmd.vehicle_id is None:
+            if cmd.vehicle_id is None:
                 flight.request_stop(cmd.action, reason=f"operator command {cmd.action}")
             else:
                 flight.command_vehicle(cmd.vehicle_id, cmd.action)

@@ -18,8 +18,9 @@ from swarmctl.errors import SwarmctlError
 
 __all__ = ["ACTIONS", "MAX_PAYLOAD_BYTES", "CommandError", "OperatorCommand", "parse_command"]
 
-Action = Literal["land", "hold", "rtl", "resume"]
-ACTIONS: tuple[str, ...] = ("land", "hold", "rtl", "resume")
+# No "resume": an all-vehicle hold ends the flight, so there is nothing to resume into.
+Action = Literal["land", "hold", "rtl"]
+ACTIONS: tuple[str, ...] = ("land", "hold", "rtl")
 MAX_PAYLOAD_BYTES = 1024
 _KEYS = ("action", "vehicle", "id")
 

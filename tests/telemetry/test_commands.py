@@ -20,7 +20,7 @@ IDS = ("px4-1", "px4-2")
         (b"  HOLD\n", None, OperatorCommand("hold")),
         (b'{"action": "rtl", "vehicle": "px4-2", "id": "r1"}', None,
          OperatorCommand("rtl", "px4-2", "r1")),
-        (b'{"action": "resume", "vehicle": "all"}', None, OperatorCommand("resume")),
+        (b'{"action": "rtl", "vehicle": "all"}', None, OperatorCommand("rtl")),
         (b'{"action": "land", "id": 7}', None, OperatorCommand("land", None, "7")),
         (b"hold", "px4-1", OperatorCommand("hold", "px4-1")),
         (b'{"action": "hold", "vehicle": "px4-1"}', "px4-1", OperatorCommand("hold", "px4-1")),
@@ -36,6 +36,7 @@ def test_valid_commands(payload: bytes, topic_vehicle: str | None,
     [
         (b"", None, "empty payload"),
         (b"fly", None, "action: expected one of"),
+        (b"resume", None, "action: expected one of"),
         (b"{not json", None, "invalid JSON"),
         (b"[1, 2]", None, "action: expected"),
         (b'"land"', None, "action: expected"),
@@ -78,5 +79,5 @@ def test_any_payload_is_a_command_or_one_command_error(payload: bytes,
     except CommandError as err:
         assert "\n" not in str(err)
         return
-    assert cmd.action in ("land", "hold", "rtl", "resume")
+    assert cmd.action in ("land", "hold", "rtl")
     assert cmd.vehicle_id is None or cmd.vehicle_id in IDS

@@ -207,7 +207,7 @@ async def test_malformed_commands_get_an_error_reply_and_the_bridge_carries_on(
         await rec.client.publish(f"{PREFIX}/vehicles/px4-9/command", "land", qos=1)
         await rec.wait_for(lambda: len(rec.payloads(f"{PREFIX}/command/error")) == 3)
         # still alive: a valid command goes through, telemetry still flows
-        await rec.client.publish(f"{PREFIX}/command", "resume", qos=1)
+        await rec.client.publish(f"{PREFIX}/command", "rtl", qos=1)
         cmd = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
         bridge.offer(snapshot(0.0))
         await rec.wait_for(lambda: bool(rec.payloads(f"{PREFIX}/swarm/state")))
@@ -215,7 +215,7 @@ async def test_malformed_commands_get_an_error_reply_and_the_bridge_carries_on(
     assert "invalid JSON" in errors[0]["error"]
     assert errors[1]["id"] == "r2" and "action" in errors[1]["error"]
     assert errors[2]["topic"] == f"{PREFIX}/vehicles/px4-9/command"
-    assert cmd == OperatorCommand("resume")
+    assert cmd == OperatorCommand("rtl")
     assert bridge.stats.rejected == 3
     rejected_lines = [r for r in caplog.records if "rejected" in r.getMessage()]
     assert len(rejected_lines) == 3
