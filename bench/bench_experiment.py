@@ -13,6 +13,7 @@ import json
 import os
 import time
 from dataclasses import replace
+from typing import Any
 
 from swarmctl.experiment.runner import Cell, run_experiment
 from swarmctl.experiment.spec import load_experiment
@@ -28,7 +29,7 @@ def main() -> None:
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args()
     cells = [Cell("adaptive"), Cell("conventional")]
-    rows = []
+    rows: list[dict[str, Any]] = []
     t_all = time.perf_counter()
     cpu_all = time.process_time()
     for path in SCENARIOS:

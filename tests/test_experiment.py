@@ -163,14 +163,14 @@ def test_paired_episodes_share_starts_and_layouts() -> None:
 
 def test_small_paper_experiment_and_batch_independence() -> None:
     spec = _paper_small(4)
-    whole = run_experiment(spec, [Cell("adaptive"), Cell("conventional")], workers=1)
+    whole = run_experiment(spec, [Cell("adaptive"), Cell("conventional")], workers=1, trace_episode=0)
     split = run_experiment(spec, [Cell("adaptive"), Cell("conventional")], workers=1, chunk_size=1)
     for scheme in ("adaptive", "conventional"):
         assert whole.cell(scheme).episodes == split.cell(scheme).episodes
         s = whole.cell(scheme).summary
         assert s.episodes == 4 and s.arrived_all + s.crashed_all <= 40
         assert 40.0 < s.compactness_mean < 200.0 or s.counted == 0
-    trace = run_experiment(spec, [Cell("adaptive")], workers=1, trace_episode=0).traces["adaptive"]
+    trace = whole.traces["adaptive"]
     # The trace is per update: two per frame; every rule's vector magnitude is recorded.
     assert trace.ticks == 2 * whole.cell("adaptive").episodes[0].frames
     assert trace.units == "unit" and trace.obstacle_points.shape == (383, 2)
