@@ -164,7 +164,7 @@ def test_paired_episodes_share_starts_and_layouts() -> None:
 def test_small_paper_experiment_and_batch_independence() -> None:
     spec = _paper_small(4)
     whole = run_experiment(spec, [Cell("adaptive"), Cell("conventional")], workers=1, trace_episode=0)
-    split = run_experiment(spec, [Cell("adaptive"), Cell("conventional")], workers=1, chunk_size=1)
+    split = run_experiment(spec, [Cell("adaptive"), Cell("conventional")], workers=1, chunk_size=3)
     for scheme in ("adaptive", "conventional"):
         assert whole.cell(scheme).episodes == split.cell(scheme).episodes
         s = whole.cell(scheme).summary
