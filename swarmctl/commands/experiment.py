@@ -113,6 +113,7 @@ def _cells(args: argparse.Namespace) -> list[Cell]:
 
 
 def _print_summary(result: ExperimentResult) -> None:
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -120,17 +121,18 @@ def _print_summary(result: ExperimentResult) -> None:
     exclude = spec.procedure.capped_episodes == "exclude"
     table = Table(
         title=f"{spec.name}: {spec.episodes} episodes, seed {spec.seed}, {spec.drones} drones"
-        + (" (capped episodes excluded)" if exclude else "")
+        + (" (capped episodes excluded)" if exclude else ""),
+        box=box.SIMPLE_HEAD,
+        caption=f"compactness: mean ± 95% CI ({spec.units}); crashed: counted episodes; all: every episode",
     )
-    for col in ("cell", "compactness", "95% CI", "sd", "crashed", "crashed (all)", "arrived", "capped"):
-        table.add_column(col, justify="left" if col == "cell" else "right")
+    for col in ("cell", "compactness", "sd", "crashed", "all", "arrived", "capped"):
+        table.add_column(col, justify="left" if col == "cell" else "right", no_wrap=True)
     for c in result.cells:
         s = c.summary
         lo, hi = s.compactness_ci95
         table.add_row(
             c.label,
-            f"{s.compactness_mean:.2f}",
-            f"[{lo:.2f}, {hi:.2f}]",
+            f"{s.compactness_mean:.2f} ± {(hi - lo) / 2:.2f}",
             f"{s.compactness_sd:.2f}",
             str(s.crashed),
             str(s.crashed_all),
@@ -149,7 +151,8 @@ def _print_summary(result: ExperimentResult) -> None:
     if pairs:
         console.print(
             f"paired difference adaptive - conventional compactness: {diff:+.2f} "
-            f"[{lo:+.2f}, {hi:+.2f}] over {pairs} episode pairs ({spec.units})"
+            f"[{lo:+.2f}, {hi:+.2f}] over {pairs} pairs ({spec.units})",
+            highlight=False,
         )
 
 
