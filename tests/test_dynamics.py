@@ -85,3 +85,11 @@ def test_bad_names_and_values_are_params_errors() -> None:
         make_dynamics("ideal", tau=1.0)
     with pytest.raises(ParamsError, match="dt_s"):
         make_dynamics("ideal").step(_state(), np.zeros((3, 2)), 0.0)
+
+
+def test_ideal_wind_drifts_and_3d_works() -> None:
+    ideal = make_dynamics("ideal", order="command_first")
+    s = KinematicState(np.zeros((2, 3)), np.zeros((2, 3)))
+    out = ideal.step(s, np.array([[1.0, 0.0, -0.5], [0.0, 0.0, 0.0]]), 0.5, wind_m_s=np.array([0.0, 2.0, 0.0]))
+    assert out.velocity.tolist() == [[1.0, 2.0, -0.5], [0.0, 2.0, 0.0]]
+    assert out.position.tolist() == [[0.5, 1.0, -0.25], [0.0, 1.0, 0.0]]

@@ -132,3 +132,13 @@ def test_random_starts_in_region() -> None:
     assert s.shape == (1000, 2)
     assert s[:, 0].min() >= 30 and s[:, 0].max() <= 200
     assert s[:, 1].min() >= 30 and s[:, 1].max() <= 116.7
+
+
+def test_edges_leave_the_vertical_axis_alone() -> None:
+    pos = np.array([[1210.0, 710.0, -30.0]])
+    vel = np.array([[1.0, 1.0, -0.5]])
+    p, v = WorldEdges("walls", (1200.0, 700.0)).apply(pos, vel)
+    assert p.tolist() == [[1200.0, 700.0, -30.0]]
+    assert v.tolist() == [[0.0, 0.0, -0.5]]
+    p, _ = WorldEdges("wrap", (1200.0, 700.0)).apply(pos, vel)
+    assert p[0, 2] == -30.0
