@@ -90,6 +90,7 @@ def test_bad_names_and_values_are_params_errors() -> None:
 def test_ideal_wind_drifts_and_3d_works() -> None:
     ideal = make_dynamics("ideal", order="command_first")
     s = KinematicState(np.zeros((2, 3)), np.zeros((2, 3)))
-    out = ideal.step(s, np.array([[1.0, 0.0, -0.5], [0.0, 0.0, 0.0]]), 0.5, wind_m_s=np.array([0.0, 2.0, 0.0]))
+    cmd = np.array([[1.0, 0.0, -0.5], [0.0, 0.0, 0.0]])
+    out = ideal.step(s, cmd, 0.5, wind_m_s=np.array([0.0, 2.0, 0.0]))
     assert out.velocity.tolist() == [[1.0, 2.0, -0.5], [0.0, 2.0, 0.0]]
     assert out.position.tolist() == [[0.5, 1.0, -0.25], [0.0, 1.0, 0.0]]
