@@ -35,11 +35,25 @@ def _bindable(port: int) -> bool:
     return True
 
 
+def _ephemeral_low() -> int:
+    """First port of the kernel's ephemeral range (where port-0 binds land)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port_block(n: int) -> int:
-    """A base port with ``n`` consecutive free UDP ports after it."""
+    """A base port with ``n`` consecutive free UDP ports after it.
+
+    The block is taken below the ephemeral range: the SITL's own sockets bind port 0,
+    and one of them landing inside the block after this probe would steal a
+    vehicle's port (seen as "Address already in use" with 250 vehicles).
+    """
     rng = random.Random()
+    high = min(_ephemeral_low(), 65536) - n
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - n)
+        base = rng.randrange(10000, max(high, 10001))
         if all(_bindable(base + i) for i in range(n)):
             return base
     raise RuntimeError("no free port block")
