@@ -335,10 +335,18 @@ def _pairs(value: Any, field_name: str, minimum: int) -> FloatArray:
 
 def parse_obstacle(spec: Any, field: str = "obstacles[0]") -> Shape:
     """Build one shape from its dict form; MissionError naming ``field`` on bad input."""
+    try:
+        return _build(spec, field)
+    except (ValueError, OverflowError) as err:
+        # Geometry the shape itself refuses (e.g. a box so large its area rounds away).
+        raise MissionError(field, str(err).splitlines()[0] if str(err) else "invalid shape") from None
+
+
+def _build(spec: Any, field: str) -> Shape:
     if not isinstance(spec, Mapping):
         raise MissionError(field, f"expected a mapping with a 'type', got {spec!r}")
     kind = spec.get("type")
-    if kind not in _KEYS:
+    if not isinstance(kind, str) or kind not in _KEYS:
         raise MissionError(f"{field}.type", f"expected one of {sorted(_KEYS)}, got {kind!r}")
     unknown = sorted(set(map(str, spec)) - _KEYS[kind])
     if unknown:

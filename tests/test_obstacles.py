@@ -122,6 +122,8 @@ def test_parse_every_documented_form() -> None:
         ({"type": "circle", "center": [0, float("nan")], "radius": 1}, "obstacles[3].center[1]"),
         ({"type": "diamond", "left": [0, 0], "center": [1, 1]}, "obstacles[3].left"),
         ([1, 2], "obstacles[3]"),
+        ({"type": ["box"]}, "obstacles[3].type"),  # unhashable type value
+        ({"type": None}, "obstacles[3].type"),
     ],
 )
 def test_parse_errors_name_the_field(spec: object, field: str) -> None:
@@ -129,6 +131,16 @@ def test_parse_errors_name_the_field(spec: object, field: str) -> None:
         parse_obstacle(spec, field="obstacles[3]")
     assert info.value.field == field
     assert field in str(info.value)
+
+
+def test_geometry_refused_by_a_shape_is_a_mission_error() -> None:
+    # A box so small (or so far out) that its area rounds to zero: the shape's own check
+    # must come back as one line naming the entry, not a ValueError traceback.
+    for spec in ({"type": "box", "center": [0, 0], "size": [1e-300, 1e-300]},
+                 {"type": "box", "center": [1e300, 0], "size": [1, 1]}):
+        with pytest.raises(MissionError) as info:
+            parse_obstacle(spec, field="obstacles[2]")
+        assert info.value.field == "obstacles[2]"
 
 
 def test_parse_obstacles_indexes_entries() -> None:
