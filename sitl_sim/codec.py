@@ -1,16 +1,15 @@
 """MAVLink 2 wire format for the SITL: framing, sequence numbers, signing, decoding.
 
-Owns the bytes. Outgoing frames are built here (header, payload with trailing
-zeros stripped, CRC with CRC_EXTRA, optional signature) because pymavlink's
-generic ``pack`` costs several times more per message and a 250-vehicle fleet
-sends tens of thousands of messages a second; the hot telemetry messages have
-dedicated packers. Incoming bytes are decoded by pymavlink's parser, which also
+Owns the bytes. Outgoing frames are built here, on swarmctl.link.framing (header,
+payload with trailing zeros stripped, CRC with CRC_EXTRA, optional signature),
+because pymavlink's generic ``pack`` costs several times more per message and a
+250-vehicle fleet sends tens of thousands of messages a second; the hot
+telemetry messages have dedicated packers. Incoming bytes are decoded by pymavlink's parser, which also
 checks CRCs and signatures. No sockets here.
 """
 
 from __future__ import annotations
 
-import hashlib
 import struct
 import time
 from collections.abc import Iterable
@@ -18,20 +17,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-try:  # pymavlink uses the same C CRC when available
-    import fastcrc
-
-    _mcrf4xx = fastcrc.crc16.mcrf4xx
-except ImportError:  # pragma: no cover - fallback for machines without fastcrc
-    _mcrf4xx = None  # type: ignore[assignment]
+from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, frame_v2
 
 __all__ = ["Decoder", "Encoder", "mavlink", "payload_of", "signing_timestamp"]
-
-_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-_SIGNED = 0x01
-# MAVLink signing timestamps count 10 microsecond units since 2015-01-01 00:00 UTC.
-_EPOCH_2015 = 1420070400.0
 
 _LOCAL_POSITION_NED = struct.Struct("<Iffffff")
 _GLOBAL_POSITION_INT = struct.Struct("<IiiiihhhH")
@@ -41,19 +29,7 @@ _OBSTACLE_DISTANCE = struct.Struct("<Q72HHHBBffB")
 
 def signing_timestamp(now_unix_s: float | None = None) -> int:
     t = time.time() if now_unix_s is None else now_unix_s
-    return int((t - _EPOCH_2015) * 100_000)
-
-
-_EXTRA = [bytes((i,)) for i in range(256)]
-
-
-def _crc16(data: bytes, crc_extra: int) -> int:
-    if _mcrf4xx is not None:
-        crc: int = _mcrf4xx(data + _EXTRA[crc_extra], 0xFFFF)
-        return crc
-    x = mavlink.x25crc(data)
-    x.accumulate(bytes((crc_extra,)))
-    return int(x.crc)
+    return int((t - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 def payload_of(msg: Any) -> bytes:
@@ -85,24 +61,17 @@ class Encoder:
         self._last_timestamp = 0
 
     def frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-        # MAVLink 2 strips trailing zero bytes (keeping at least one).
-        body = payload.rstrip(b"\x00") or payload[:1]
-        n = len(body)
-        incompat = _SIGNED if self.signing_key is not None else 0
-        header = _HEADER.pack(
-            0xFD, n, incompat, 0, self.seq, self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16
-        )
-        self.seq = (self.seq + 1) & 0xFF
-        framed = header + body
-        framed += _CRC.pack(_crc16(framed[1:], crc_extra))
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
         if self.signing_key is None:
-            return framed
+            return frame_v2(msgid, crc_extra, payload, seq, self.system_id, self.component_id)
         # Timestamps must strictly increase on a stream, even within one 10 us tick.
         ts = max(signing_timestamp(), self._last_timestamp + 1)
         self._last_timestamp = ts
-        tail = bytes((self.link_id,)) + ts.to_bytes(6, "little")
-        sig = hashlib.sha256(self.signing_key + framed + tail).digest()[:6]
-        return framed + tail + sig
+        return frame_v2(
+            msgid, crc_extra, payload, seq, self.system_id, self.component_id,
+            (self.signing_key, self.link_id, ts),
+        )  # fmt: skip
 
     def encode(self, msg: Any) -> bytes:
         """Frame any pymavlink message object (not the hot path)."""

@@ -1,5 +1,8 @@
 """The MAVLink 2 codec: pymavlink (dialect ``common``) encodes and decodes; nothing else here.
 
+The one exception is the velocity setpoint, framed by :mod:`swarmctl.link.framing`
+into the same bytes pymavlink would give (see :meth:`Encoder.velocity_setpoint`).
+
 One :class:`Encoder` per network numbers and (optionally) signs every outgoing
 packet; one :class:`Decoder` per byte source (a UDP peer or a stream) keeps that
 source's partial-packet buffer. Malformed bytes become a ``bad`` count, never an
@@ -9,16 +12,23 @@ exception.
 from __future__ import annotations
 
 import logging
+import struct
 import time
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from swarmctl.link.framing import frame_v2
 
 __all__ = ["Decoder", "Encoder", "MavMessage", "mavlink"]
 
 log = logging.getLogger(__name__)
 
 MavMessage = Any  # pymavlink's MAVLink_message subclasses are untyped
+
+_SETPOINT_LOCAL_NED = struct.Struct("<I11fHBBB")  # wire order of SET_POSITION_TARGET_LOCAL_NED
+_SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_SETPOINT_CRC_EXTRA = mavlink.MAVLink_set_position_target_local_ned_message.crc_extra
 
 # MAVLink signing timestamps count 10 us units since 2015-01-01 00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
@@ -55,7 +65,47 @@ class Encoder:
         self.mav: Any = _make(system_id, component_id, signing_key, link_id)
 
     def pack(self, msg: MavMessage) -> bytes:
-        data: bytes = msg.pack(self.mav)
+        mav = self.mav
+        data: bytes = msg.pack(mav)
+        # pymavlink advances the sequence only in MAVLink.send(), which writes to a file;
+        # we only pack, so advance it here (receivers count loss from sequence gaps).
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(data)
+        return data
+
+    def velocity_setpoint(
+        self,
+        time_boot_ms: int,
+        target_system: int,
+        target_component: int,
+        velocity_ned_m_s: tuple[float, float, float],
+        type_mask: int,
+        frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+    ) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED with only velocity set: the control loop's hot message.
+
+        The same bytes :meth:`pack` gives for the pymavlink message (tests compare them),
+        framed directly because at 250 vehicles x 20 Hz pymavlink's generic pack was
+        most of a tick. Shares pymavlink's sequence number and signing timestamp, so
+        packets from both paths interleave on one stream.
+        """
+        vn, ve, vd = velocity_ned_m_s
+        payload = _SETPOINT_LOCAL_NED.pack(
+            time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0,
+            type_mask, target_system, target_component, frame,
+        )  # fmt: skip
+        mav = self.mav
+        seq = mav.seq
+        mav.seq = (seq + 1) % 256
+        signing = None
+        if mav.signing.sign_outgoing:
+            signing = (mav.signing.secret_key, mav.signing.link_id, mav.signing.timestamp)
+            mav.signing.timestamp += 1
+        data = frame_v2(_SETPOINT_ID, _SETPOINT_CRC_EXTRA, payload, seq, mav.srcSystem, mav.srcComponent,
+                        signing)
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(data)
         return data
 
 

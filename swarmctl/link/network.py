@@ -226,7 +226,6 @@ class Network:
         self._pending: dict[tuple[int, int], _Pending] = {}
         self._command_locks: dict[tuple[int, int], asyncio.Lock] = {}
         self._heartbeat_task: asyncio.Task[None] | None = None
-        self._setpoint_msgs: dict[int, Any] = {}
         self._boot = self.clock.now()
 
     # ------------------------------------------------------------ lifetime
@@ -367,41 +366,26 @@ class Network:
 
     def send_velocity_ned(self, system_id: int, velocity_ned_m_s: Iterable[float]) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED, velocity only (type_mask 0x0DC7), frame LOCAL_NED."""
-        v = self.vehicles.get(system_id)
-        if v is None:
-            return False
-        vn, ve, vd = (float(x) for x in velocity_ned_m_s)
-        msg = mavlink.MAVLink_set_position_target_local_ned_message(
-            self.time_boot_ms(), system_id, v.component_id, mavlink.MAV_FRAME_LOCAL_NED,
-            VELOCITY_TYPE_MASK, 0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0,
-        )  # fmt: skip
-        return self.send(system_id, msg)
+        return self.send_velocities_ned([system_id], [tuple(velocity_ned_m_s)])[0]
 
     def send_velocities_ned(
         self, system_ids: Sequence[int], velocities_ned_m_s: Sequence[Sequence[float]]
     ) -> list[bool]:
         """The control loop's batch form of :meth:`send_velocity_ned`: one tick, many vehicles.
 
-        Reuses one message object per vehicle and one timestamp per batch; at 250
-        vehicles x 20 Hz the per-message constructor was a third of the tick.
+        One timestamp per batch, and the codec's direct setpoint framing: at 250
+        vehicles x 20 Hz, pymavlink's generic pack was most of a tick.
         """
         boot_ms = self.time_boot_ms()
         out = []
-        cache = self._setpoint_msgs
+        frame = self._encoder.velocity_setpoint
         for sid, (vn, ve, vd) in zip(system_ids, velocities_ned_m_s, strict=True):
             v = self.vehicles.get(sid)
             if v is None or v.transport is None:
                 out.append(False)
                 continue
-            msg = cache.get(sid)
-            if msg is None or msg.target_component != v.component_id:
-                msg = cache[sid] = mavlink.MAVLink_set_position_target_local_ned_message(
-                    0, sid, v.component_id, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_TYPE_MASK,
-                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                )  # fmt: skip
-            msg.time_boot_ms = boot_ms
-            msg.vx, msg.vy, msg.vz = float(vn), float(ve), float(vd)
-            self._emit(v.transport, v.peer, self._encoder.pack(msg))
+            data = frame(boot_ms, sid, v.component_id, (float(vn), float(ve), float(vd)), VELOCITY_TYPE_MASK)
+            self._emit(v.transport, v.peer, data)
             out.append(True)
         return out
 

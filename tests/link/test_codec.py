@@ -39,3 +39,46 @@ def test_encoder_output_decodes_both_ways_and_signing_round_trips():
     assert [m.get_type() for m in Decoder(key).feed(raw)] == ["HEARTBEAT"]
     wrong = Decoder(bytes(32))
     assert wrong.feed_datagram(raw) == [] and wrong.bad == 1
+
+
+def _reference(key: bytes | None, seq: int, timestamp: int) -> mavlink.MAVLink:
+    ref = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    ref.seq = seq
+    if key is not None:
+        ref.signing.secret_key = key
+        ref.signing.link_id = 0
+        ref.signing.timestamp = timestamp
+        ref.signing.sign_outgoing = True
+    return ref
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.tuples(*[st.floats(-50, 50, width=32)] * 3),
+    st.integers(1, 255),
+    st.integers(0, 255),
+    st.booleans(),
+)
+def test_fast_velocity_setpoint_is_byte_identical_to_pymavlink(velocity, target, seq, signed):
+    key = bytes(range(32)) if signed else None
+    enc = Encoder(255, 190, signing_key=key)
+    enc.mav.seq = seq
+    ts = enc.mav.signing.timestamp
+    fast = enc.velocity_setpoint(123456, target, 1, velocity, 0x0DC7)
+    ref = _reference(key, seq, ts)
+    msg = mavlink.MAVLink_set_position_target_local_ned_message(
+        123456, target, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7,
+        0.0, 0.0, 0.0, *velocity, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
+    assert fast == msg.pack(ref)
+    assert enc.mav.seq == (seq + 1) % 256  # the stream's sequence advanced once
+
+
+def test_sequence_numbers_advance_across_both_packing_paths():
+    enc = Encoder(255, 190)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    frames = [enc.pack(hb), enc.velocity_setpoint(1, 2, 1, (1.0, 0.0, 0.0), 0x0DC7), enc.pack(hb)]
+    assert [f[4] for f in frames] == [0, 1, 2]  # byte 4 of a MAVLink 2 header is seq
+    msgs = Decoder().feed_datagram(b"".join(frames))
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "HEARTBEAT"]
+    assert msgs[1].vx == 1.0 and msgs[1].type_mask == 0x0DC7 and msgs[1].target_system == 2
