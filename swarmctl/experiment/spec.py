@@ -20,8 +20,8 @@ import yaml
 
 from swarmctl.errors import MissionError, ParamsError
 from swarmctl.flocking import FixedWeights, FlockParams
-from swarmctl.mission._reader import Section, check_number, check_sequence
 from swarmctl.obstacles import parse_obstacles
+from swarmctl.schema import Section, check_number, check_sequence
 
 __all__ = [
     "DynamicsSpec",

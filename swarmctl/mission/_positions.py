@@ -10,7 +10,8 @@ from typing import Any
 
 from swarmctl.errors import MissionError
 from swarmctl.frames import GeoPoint, ned_from_geodetic
-from swarmctl.mission._reader import (
+from swarmctl.obstacles import Shape, parse_obstacle
+from swarmctl.schema import (
     MISSING,
     Section,
     check_number,
@@ -19,7 +20,6 @@ from swarmctl.mission._reader import (
     fail,
     suggestion,
 )
-from swarmctl.obstacles import Shape, parse_obstacle
 
 __all__ = ["geo_point", "obstacles_field", "pair", "position_from_section", "position_ne",
            "unknown_vehicle", "vector3"]

@@ -10,9 +10,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from swarmctl.mission._reader import fail
 from swarmctl.mission.schema import Mission, VehicleSpec
 from swarmctl.obstacles import Polygon
+from swarmctl.schema import fail
 
 __all__ = ["cross_check"]
 

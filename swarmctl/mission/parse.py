@@ -21,7 +21,6 @@ from swarmctl.errors import ParamsError
 from swarmctl.flocking.params import FixedWeights, FlockParams
 from swarmctl.frames import GeoPoint
 from swarmctl.mission._positions import geo_point, obstacles_field, pair, position_from_section, position_ne
-from swarmctl.mission._reader import Section, fail
 from swarmctl.mission.checks import cross_check
 from swarmctl.mission.schema import (
     AUTOPILOTS,
@@ -42,6 +41,7 @@ from swarmctl.mission.schema import (
 )
 from swarmctl.mission.sitl import parse_sitl
 from swarmctl.mission.vehicles import parse_link_url, parse_vehicles, read_secret
+from swarmctl.schema import Section, fail
 
 __all__ = ["parse_link_url", "parse_mission"]
 

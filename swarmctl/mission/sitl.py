@@ -11,9 +11,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from swarmctl.mission._positions import obstacles_field, pair, unknown_vehicle, vector3
-from swarmctl.mission._reader import Section
 from swarmctl.mission.schema import SitlFault, SitlSpec, SitlVehicle, VehicleSpec
 from swarmctl.obstacles import Shape
+from swarmctl.schema import Section
 
 __all__ = ["SITL_FAULT_KINDS", "SITL_FAULT_OPTIONS", "SITL_OPTIONS", "parse_sitl"]
 

@@ -11,8 +11,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
-from swarmctl.mission._reader import Section, describe, fail
 from swarmctl.mission.schema import AUTOPILOTS, LinkUrl, VehicleSpec
+from swarmctl.schema import Section, describe, fail
 
 __all__ = ["DEFAULT_SERIAL_BAUD", "parse_link_url", "parse_vehicles", "read_secret"]
 

@@ -1,10 +1,12 @@
 """Typed, path-tracking access to one mapping of a parsed YAML document.
 
-This module owns the small vocabulary every mission section is read with: fetch
-a key as a number / integer / string / bool / choice / list with range checks,
-and, once a section is read, reject any key nobody asked for (suggesting the
-closest known one). Every failure is a :class:`MissionError` naming the full
-field path (``vehicles[2].system_id``) and the file.
+The small vocabulary every swarmctl YAML file is read with: mission files
+(``swarmctl.mission``), experiment files (``swarmctl.experiment.spec``) and the
+SITL's world/config files (``sitl_sim.config``). A :class:`Section` fetches a key
+as a number / integer / string / bool / choice / list with range checks and,
+once read, rejects any key nobody asked for (suggesting the closest known one).
+Every failure is a :class:`~swarmctl.errors.MissionError` naming the full field
+path (``vehicles[2].system_id``) and the file, so a CLI prints one line.
 """
 
 from __future__ import annotations
@@ -16,7 +18,16 @@ from typing import Any, NoReturn, TypeVar
 
 from swarmctl.errors import MissionError
 
-__all__ = ["MISSING", "Section", "describe", "fail", "suggestion"]
+__all__ = [
+    "MISSING",
+    "Section",
+    "check_integer",
+    "check_number",
+    "check_sequence",
+    "describe",
+    "fail",
+    "suggestion",
+]
 
 T = TypeVar("T")
 
