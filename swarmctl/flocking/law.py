@@ -121,6 +121,7 @@ def compute(
     scheme: Scheme = "adaptive",
     active: ArrayLike | None = None,
     *,
+    evaluate: ArrayLike | None = None,
     neighbour_search: SearchMethod = "auto",
 ) -> FlockOutput:
     """One tick of the flocking law for every vehicle.
@@ -133,10 +134,14 @@ def compute(
         params: the law's parameters.
         scheme: "adaptive" (the paper's weights) or "conventional" (fixed weights).
         active: (..., N) bool; inactive vehicles are neither neighbours nor commanded.
+        evaluate: (..., N) bool; compute the outputs of these vehicles only (the others
+            still count as neighbours if active, but their outputs are 0). For
+            sequential updates, where one drone moves at a time, this makes a call cost
+            one row of the distance array instead of all of it.
         neighbour_search: "auto", "dense" or "tree"; results agree to float tolerance.
 
     Returns:
-        A FlockOutput; every output of an inactive vehicle is 0.
+        A FlockOutput; every output of an inactive (or not evaluated) vehicle is 0.
     """
     if scheme not in ("adaptive", "conventional"):
         raise ParamsError(f"scheme: must be 'adaptive' or 'conventional', got {scheme!r}")
@@ -160,6 +165,14 @@ def compute(
         act_b = _as_batch(act[..., None], batch_shape, 2, "active")[..., 0].reshape(b, n)
     # A vehicle with a non-finite state cannot be reasoned about: treat it as inactive.
     act_b = act_b & np.isfinite(pos_b).all(axis=-1) & np.isfinite(vel_b).all(axis=-1)
+    if evaluate is None:
+        observers = None
+        out_b = act_b
+    else:
+        ev = np.asarray(evaluate, dtype=bool)
+        ev_b = _as_batch(ev[..., None], batch_shape, 2, "evaluate")[..., 0].reshape(b, n).astype(bool)
+        out_b = act_b & ev_b
+        observers = out_b
 
     if obstacles is None:
         obs_b = np.zeros((1, 0, d))
@@ -171,14 +184,14 @@ def compute(
 
     method = resolve_method(neighbour_search, n)
     search_radius = max(params.perception_radius, params.separation_range)
-    v_edges = vehicle_edges(pos_b, act_b, search_radius, method)
+    v_edges = vehicle_edges(pos_b, act_b, search_radius, method, observers)
     k = obs_b.shape[1]
     obs_method: Literal["dense", "tree"]
     if neighbour_search == "auto":
         obs_method = "dense" if n * k <= DENSE_MAX_OBSTACLE_PAIRS else "tree"
     else:
         obs_method = method
-    o_edges = obstacle_edges(pos_b, act_b, obs_b, params.avoidance_range, obs_method)
+    o_edges = obstacle_edges(pos_b, act_b, obs_b, params.avoidance_range, obs_method, observers)
 
     nb = v_edges.where(v_edges.distance < params.perception_radius)
     m = np.bincount(nb.i, minlength=size)
@@ -241,12 +254,12 @@ def compute(
         heading[at_rest, 0] = 1.0  # at rest: along the first axis (+x / north)
         command[slow] = heading * reset
 
-    flat_act = act_b.reshape(size)
-    command[~flat_act] = 0.0
+    flat_out = out_b.reshape(size)
+    command[~flat_out] = 0.0
     for r in RULES:
-        weights[r] = np.where(flat_act, weights[r], 0.0)
-        vectors[r] = np.where(flat_act[:, None], vectors[r], 0.0)
-    m[~flat_act] = 0
+        weights[r] = np.where(flat_out, weights[r], 0.0)
+        vectors[r] = np.where(flat_out[:, None], vectors[r], 0.0)
+    m[~flat_out] = 0
 
     out_shape = (*batch_shape, n)
     return FlockOutput(

@@ -67,22 +67,31 @@ def _empty(d: int) -> Edges:
 
 
 def vehicle_edges(
-    positions: FloatArray, active: NDArray[np.bool_], radius: float, method: Literal["dense", "tree"]
+    positions: FloatArray,
+    active: NDArray[np.bool_],
+    radius: float,
+    method: Literal["dense", "tree"],
+    observers: NDArray[np.bool_] | None = None,
 ) -> Edges:
     """Edges between distinct active vehicles closer than ``radius`` (strict).
 
-    ``positions`` is (B, N, D), ``active`` (B, N).
+    ``positions`` is (B, N, D), ``active`` (B, N). ``observers`` (B, N), a subset of
+    ``active``, limits the edges to those *from* these vehicles (default: all active):
+    evaluating one drone of each episode costs one row, not the whole distance array.
     """
     b, n, d = positions.shape
     if n < 2:
         return _empty(d)
+    obs = active if observers is None else observers
     if method == "dense":
-        offset = positions[:, None, :, :] - positions[:, :, None, :]  # [b, i, j] = p_j - p_i
-        dist2 = np.einsum("bijd,bijd->bij", offset, offset)
-        mask = (dist2 < radius * radius) & active[:, :, None] & active[:, None, :]
-        mask &= ~np.eye(n, dtype=bool)[None]
-        eb, ei, ej = np.nonzero(mask)
-        return Edges(eb * n + ei, eb * n + ej, offset[eb, ei, ej], np.sqrt(dist2[eb, ei, ej]))
+        rb, ri = np.nonzero(obs)  # one row per observing vehicle, in flat order
+        offset = positions[rb] - positions[rb, ri][:, None, :]  # [row, j] = p_j - p_i
+        dist2 = np.einsum("rjd,rjd->rj", offset, offset)
+        mask = (dist2 < radius * radius) & active[rb]
+        mask[np.arange(rb.size), ri] = False  # not one's own neighbour
+        er, ej = np.nonzero(mask)
+        eb = rb[er]
+        return Edges(eb * n + ri[er], eb * n + ej, offset[er, ej], np.sqrt(dist2[er, ej]))
     parts_i: list[IntArray] = []
     parts_j: list[IntArray] = []
     for e in range(b):
@@ -100,6 +109,9 @@ def vehicle_edges(
         return _empty(d)
     ii = np.concatenate(parts_i)
     jj = np.concatenate(parts_j)
+    if observers is not None:
+        seen_by = observers.reshape(-1)[ii]
+        ii, jj = ii[seen_by], jj[seen_by]
     order = np.lexsort((jj, ii))
     ii, jj = ii[order], jj[order]
     flat = positions.reshape(-1, d)
@@ -115,32 +127,37 @@ def obstacle_edges(
     obstacles: FloatArray,
     radius: float,
     method: Literal["dense", "tree"],
+    observers: NDArray[np.bool_] | None = None,
 ) -> Edges:
-    """Edges from active vehicles to obstacle points closer than ``radius`` (strict).
+    """Edges from active vehicles (or just ``observers``) to obstacle points closer than ``radius``.
 
     ``obstacles`` is (B, K, D) or (1, K, D) shared by all episodes; rows with NaN are
     ignored (that is how ragged batches pad). ``j`` indexes the flattened (B or 1, K) rows.
+    The range test is strict.
     """
     b, n, d = positions.shape
     bo, k, _ = obstacles.shape
     if k == 0:
         return _empty(d)
+    obs = active if observers is None else observers
     if method == "dense":
-        offset = obstacles[:, None, :, :] - positions[:, :, None, :]  # (B, N, K, D)
+        rb, ri = np.nonzero(obs)
+        offset = obstacles[rb if bo > 1 else np.zeros_like(rb)] - positions[rb, ri][:, None, :]  # (R, K, D)
         # Squared distances first: the square root is taken only on the few edges kept.
-        dist2 = np.einsum("bikd,bikd->bik", offset, offset)
+        dist2 = np.einsum("rkd,rkd->rk", offset, offset)
         with np.errstate(invalid="ignore"):
-            mask = (dist2 < radius * radius) & active[:, :, None]
-        eb, ei, ek = np.nonzero(mask)
+            mask = dist2 < radius * radius
+        er, ek = np.nonzero(mask)
+        eb = rb[er]
         jb = eb if bo > 1 else np.zeros_like(eb)
-        return Edges(eb * n + ei, jb * k + ek, offset[eb, ei, ek], np.sqrt(dist2[eb, ei, ek]))
+        return Edges(eb * n + ri[er], jb * k + ek, offset[er, ek], np.sqrt(dist2[er, ek]))
     parts_i: list[IntArray] = []
     parts_j: list[IntArray] = []
     shared_tree = None
     for e in range(b):
         ob = obstacles[e if bo > 1 else 0]
         valid = np.flatnonzero(np.isfinite(ob).all(axis=1))
-        idx = np.flatnonzero(active[e])
+        idx = np.flatnonzero(obs[e])
         if valid.size == 0 or idx.size == 0:
             continue
         if bo > 1 or shared_tree is None:

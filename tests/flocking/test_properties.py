@@ -146,3 +146,25 @@ def test_dense_equals_indexed_at_large_n() -> None:
     assert dense.neighbour_count.mean() > 2  # a flock-like density, not an empty sky
     np.testing.assert_array_equal(dense.neighbour_count, auto.neighbour_count)
     np.testing.assert_allclose(dense.velocity, auto.velocity, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 60), st.integers(0, 30), st.integers(0, 2**31),
+       st.sampled_from(["dense", "tree"]), st.sampled_from(["adaptive", "conventional"]))
+def test_evaluating_a_subset_equals_those_rows_of_the_full_call(b, n, k, seed, search, scheme) -> None:
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(0, 150, size=(b, n, 2))
+    vel = rng.normal(0, 1, size=(b, n, 2))
+    obs = rng.uniform(0, 150, size=(b, k, 2))
+    act = rng.random((b, n)) > 0.1
+    ev = rng.random((b, n)) > 0.6
+    full = compute(pos, vel, obs, [300.0, 300.0], P, scheme=scheme, active=act, neighbour_search=search)
+    part = compute(pos, vel, obs, [300.0, 300.0], P, scheme=scheme, active=act, evaluate=ev,
+                   neighbour_search=search)
+    shown = ev & act
+    np.testing.assert_allclose(part.velocity[shown], full.velocity[shown], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(part.neighbour_count[shown], full.neighbour_count[shown])
+    assert not part.velocity[~shown].any() and not part.neighbour_count[~shown].any()
+    for r in RULES:
+        np.testing.assert_allclose(part.vectors[r][shown], full.vectors[r][shown], rtol=1e-12, atol=1e-12)
+        assert not part.weights[r][~shown].any()
