@@ -228,9 +228,11 @@ def run_episodes(
     if cands is not None:
         cands.refresh(live, state.position, active)
 
-    def law(pos: FloatArray, vel: FloatArray, act: BoolArray) -> FlockOutput:
+    def law(
+        pos: FloatArray, vel: FloatArray, act: BoolArray, evaluate: BoolArray | None = None
+    ) -> FlockOutput:
         obstacles = cands.points if cands is not None else None
-        return compute(pos, vel, obstacles, target, params, scheme, act)
+        return compute(pos, vel, obstacles, target, params, scheme, act, evaluate=evaluate)
 
     while live.size:
         frame += 1
@@ -260,7 +262,8 @@ def run_episodes(
                     if law_after_move:
                         eval_pos = state.position.copy()
                         eval_pos[:, i] += state.velocity[:, i] * dt
-                    out = law(eval_pos, state.velocity, active)
+                    # Only drone i moves: the law evaluates its row alone.
+                    out = law(eval_pos, state.velocity, active, evaluate=moving)
                     state = backend.step(state, out.velocity, dt, wind_arg, moving=moving)
                     if trace_row is not None:
                         for r in RULES:
