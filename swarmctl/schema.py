@@ -24,6 +24,7 @@ __all__ = [
     "check_integer",
     "check_number",
     "check_sequence",
+    "check_vector3",
     "describe",
     "fail",
     "suggestion",
@@ -163,6 +164,11 @@ class Section:
         value = self.raw(key, default)
         return check_integer(value, self.field(key), self.source, minimum=minimum, maximum=maximum)
 
+    def optional_integer(
+        self, key: str, *, minimum: int | None = None, maximum: int | None = None
+    ) -> int | None:
+        return self.integer(key, minimum=minimum, maximum=maximum) if self.has(key) else None
+
     def string(self, key: str, default: Any = MISSING, *, non_empty: bool = True) -> str:
         value = self.raw(key, default)
         if not isinstance(value, str):
@@ -190,6 +196,13 @@ class Section:
         if not isinstance(value, Sequence) or isinstance(value, str | bytes):
             self.fail(key, f"expected a list, got {describe(value)}")
         return value
+
+    def vector3(
+        self, key: str, default: Any = MISSING, *, allow_two: bool = False
+    ) -> tuple[float, float, float]:
+        """A list of three numbers; with ``allow_two`` also ``[a, b]``, read as ``[a, b, 0]``."""
+        value = self.raw(key, default)
+        return check_vector3(value, self.field(key), self.source, allow_two=allow_two)
 
 
 def check_number(
@@ -238,6 +251,21 @@ def check_sequence(value: Any, field: str, source: str | None) -> Sequence[Any]:
     if not isinstance(value, Sequence) or isinstance(value, str | bytes):
         fail(field, f"expected a list, got {describe(value)}", source)
     return value
+
+
+def check_vector3(
+    value: Any, field: str, source: str | None, *, allow_two: bool = False
+) -> tuple[float, float, float]:
+    """Three finite numbers from a list of three (or, with ``allow_two``, two: the
+    third is then 0, as for a north/east position on the ground)."""
+    lengths = (2, 3) if allow_two else (3,)
+    is_list = isinstance(value, Sequence) and not isinstance(value, str | bytes)
+    if not is_list or len(value) not in lengths:
+        got = f"a list of {len(value)}" if is_list else describe(value)
+        fail(field, f"expected a list of {' or '.join(map(str, lengths))} numbers, got {got}", source)
+    numbers = [check_number(x, f"{field}[{i}]", source) for i, x in enumerate(value)]
+    numbers += [0.0] * (3 - len(numbers))
+    return numbers[0], numbers[1], numbers[2]
 
 
 def suggestion(word: str, known: Iterable[str]) -> str:
