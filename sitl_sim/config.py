@@ -1,6 +1,7 @@
 """The SITL's configuration: one dataclass tree built by the YAML loader, the CLI and tests.
 
-Owns the schema of a world/config file and its validation. Every error is a
+Owns the schema of a world/config file and its validation, read with
+:class:`swarmctl.schema.Section` like mission and experiment files. Every error is a
 :class:`~swarmctl.errors.MissionError` naming the offending field (``vehicles[3].flavour``),
 so the CLI prints one line. Positions are in the *world* frame: NED metres about
 ``home`` (the world origin), ground at down = 0.
@@ -20,6 +21,7 @@ import yaml
 from swarmctl.errors import MissionError
 from swarmctl.frames import GeoPoint
 from swarmctl.obstacles import Shape, parse_obstacles
+from swarmctl.schema import Section, check_sequence, check_vector3, describe
 
 __all__ = [
     "FailsafeConfig",
@@ -208,85 +210,13 @@ def layout_positions(
 # ------------------------------------------------------------------ dict / YAML loading
 
 
-class _Reader:
-    """Typed access to one mapping of the file, naming fields in errors."""
+def _section(value: Any, path: str, source: str | None) -> Section:
+    """A Section where an absent or null mapping reads as empty: every key takes its default."""
+    return Section({} if value is None else value, path, source)
 
-    def __init__(self, data: Any, path: str, source: str | None) -> None:
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            raise MissionError(path or "(top level)", f"expected a mapping, got {data!r}", source)
-        self.data = data
-        self.path = path
-        self.source = source
-        self.used: set[str] = set()
 
-    def name(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def err(self, key: str, reason: str) -> MissionError:
-        return MissionError(self.name(key), reason, self.source)
-
-    def get(self, key: str) -> Any:
-        self.used.add(key)
-        return self.data.get(key)
-
-    def number(self, key: str, default: float | None, *, minimum: float | None = None) -> float | None:
-        v = self.get(key)
-        if v is None:
-            return default
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-            raise self.err(key, f"expected a finite number, got {v!r}")
-        if minimum is not None and float(v) < minimum:
-            raise self.err(key, f"must be >= {minimum}, got {v!r}")
-        return float(v)
-
-    def req_number(self, key: str, default: float, *, minimum: float | None = None) -> float:
-        v = self.number(key, default, minimum=minimum)
-        assert v is not None
-        return v
-
-    def integer(self, key: str, default: int | None, lo: int = 0, hi: int = 65535) -> int | None:
-        v = self.get(key)
-        if v is None:
-            return default
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            raise self.err(key, f"expected an integer in {lo}..{hi}, got {v!r}")
-        return v
-
-    def string(self, key: str, default: str, choices: Sequence[str]) -> str:
-        v = self.get(key)
-        if v is None:
-            return default
-        if v not in choices:
-            raise self.err(key, f"expected one of {list(choices)}, got {v!r}")
-        return str(v)
-
-    def vector(
-        self, key: str, default: tuple[float, ...], lengths: tuple[int, ...] = (3,)
-    ) -> tuple[float, float, float]:
-        v = self.get(key)
-        if v is None:
-            vals = list(default)
-        else:
-            if not isinstance(v, Sequence) or isinstance(v, str) or len(v) not in lengths:
-                raise self.err(key, f"expected a list of {' or '.join(map(str, lengths))} numbers, got {v!r}")
-            vals = []
-            for x in v:
-                if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(float(x)):
-                    raise self.err(key, f"expected finite numbers, got {v!r}")
-                vals.append(float(x))
-        while len(vals) < 3:
-            vals.append(0.0)
-        return (vals[0], vals[1], vals[2])
-
-    def sub(self, key: str) -> _Reader:
-        return _Reader(self.get(key), self.name(key), self.source)
-
-    def finish(self) -> None:
-        unknown = sorted(set(map(str, self.data)) - self.used)
-        if unknown:
-            raise self.err(unknown[0], "unknown key")
+def _sub(sec: Section, key: str) -> Section:
+    return _section(sec.raw(key, None), sec.field(key), sec.source)
 
 
 def read_signing_key(path: str | Path) -> bytes:
@@ -309,15 +239,11 @@ def read_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode("utf-8")).digest()
 
 
-def _geopoint(r: _Reader, default: GeoPoint) -> GeoPoint:
-    lat = r.req_number("lat_deg", default.lat_deg)
-    lon = r.req_number("lon_deg", default.lon_deg)
-    alt = r.req_number("alt_m", default.alt_m)
+def _geopoint(r: Section, default: GeoPoint) -> GeoPoint:
+    lat = r.number("lat_deg", default.lat_deg, minimum=-90.0, maximum=90.0)
+    lon = r.number("lon_deg", default.lon_deg, minimum=-180.0, maximum=180.0)
+    alt = r.number("alt_m", default.alt_m)
     r.finish()
-    if not -90 <= lat <= 90:
-        raise r.err("lat_deg", f"outside [-90, 90]: {lat}")
-    if not -180 <= lon <= 180:
-        raise r.err("lon_deg", f"outside [-180, 180]: {lon}")
     return GeoPoint(lat, lon, alt)
 
 
@@ -325,27 +251,23 @@ def _vehicles(value: Any, source: str | None) -> tuple[VehicleConfig, ...]:
     if isinstance(value, Sequence) and not isinstance(value, str):
         out: list[VehicleConfig] = []
         for i, item in enumerate(value):
-            r = _Reader(item, f"vehicles[{i}]", source)
-            sid = r.integer("system_id", i + 1, 1, 255)
-            assert sid is not None
+            r = _section(item, f"vehicles[{i}]", source)
             out.append(
                 VehicleConfig(
-                    system_id=sid,
-                    flavour=r.string("flavour", "px4", FLAVOURS),  # type: ignore[arg-type]
-                    start_ned_m=r.vector("start_ned_m", (0.0, 0.0, 0.0), (2, 3)),
-                    origin_offset_ned_m=r.vector("origin_offset_ned_m", (0.0, 0.0, 0.0), (2, 3)),
+                    system_id=r.integer("system_id", i + 1, minimum=1, maximum=255),
+                    flavour=r.choice("flavour", FLAVOURS, "px4"),  # type: ignore[arg-type]
+                    start_ned_m=r.vector3("start_ned_m", (0.0, 0.0, 0.0), allow_two=True),
+                    origin_offset_ned_m=r.vector3("origin_offset_ned_m", (0.0, 0.0, 0.0), allow_two=True),
                 )
             )
             r.finish()
         return tuple(out)
-    r = _Reader(value, "vehicles", source)
-    count = r.integer("count", 1, 1, 255)
-    assert count is not None
-    first = r.integer("system_id_start", 1, 1, 255)
-    assert first is not None
+    r = _section(value, "vehicles", source)
+    count = r.integer("count", 1, minimum=1, maximum=255)
+    first = r.integer("system_id_start", 1, minimum=1, maximum=255)
     if first + count - 1 > 255:
-        raise r.err("count", f"system ids {first}..{first + count - 1} exceed 255")
-    flavour = r.get("flavour")
+        r.fail("count", f"system ids {first}..{first + count - 1} exceed 255")
+    flavour = r.raw("flavour", None)
     flavours: list[str]
     if flavour is None:
         flavours = ["px4"] * count
@@ -354,121 +276,122 @@ def _vehicles(value: Any, source: str | None) -> tuple[VehicleConfig, ...]:
     elif isinstance(flavour, Sequence) and len(flavour) == count:
         flavours = [str(f) for f in flavour]
     else:
-        raise r.err("flavour", "expected px4, ardupilot, or a list with one entry per vehicle")
+        r.fail("flavour", "expected px4, ardupilot, or a list with one entry per vehicle")
     for i, f in enumerate(flavours):
         if f not in FLAVOURS:
-            raise r.err("flavour", f"entry {i}: expected px4 or ardupilot, got {f!r}")
-    lay = r.sub("layout")
-    kind = lay.string("type", "grid", ("grid", "line", "circle"))
-    spacing = lay.req_number("spacing_m", 5.0, minimum=1e-3)
+            r.fail("flavour", f"entry {i}: expected px4 or ardupilot, got {f!r}")
+    lay = _sub(r, "layout")
+    kind = lay.choice("type", ("grid", "line", "circle"), "grid")
+    spacing = lay.number("spacing_m", 5.0, minimum=1e-3)
     lay.finish()
-    offsets = r.get("origin_offsets_ned_m")
-    if offsets is not None and (not isinstance(offsets, Sequence) or len(offsets) != count):
-        raise r.err("origin_offsets_ned_m", "expected one [n, e, d] per vehicle")
+    offsets = r.raw("origin_offsets_ned_m", None)
+    if offsets is not None and (
+        not isinstance(offsets, Sequence) or isinstance(offsets, str) or len(offsets) != count
+    ):
+        r.fail("origin_offsets_ned_m", "expected one [n, e, d] per vehicle")
     r.finish()
     starts = layout_positions(kind, count, spacing)
     out = []
     for i in range(count):
         off = (0.0, 0.0, 0.0)
-        if offsets is not None:
-            rr = _Reader({"o": offsets[i]}, f"vehicles.origin_offsets_ned_m[{i}]", source)
-            off = rr.vector("o", (0.0, 0.0, 0.0), (2, 3))
+        if offsets is not None and offsets[i] is not None:
+            off = check_vector3(offsets[i], f"{r.field('origin_offsets_ned_m')}[{i}]", source, allow_two=True)
         out.append(VehicleConfig(first + i, flavours[i], starts[i], off))  # type: ignore[arg-type]
     return tuple(out)
 
 
+def _host(pr: Section, key: str) -> str:
+    # null, an empty string (or any other empty value) means the default
+    host = pr.raw(key, None) or "127.0.0.1"
+    if not isinstance(host, str):
+        pr.fail(key, f"expected a host name or address, got {describe(host)}")
+    return host
+
+
 def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None = None) -> SimConfig:
     """Build a :class:`SimConfig` from the documented dict form (see docs/sitl.md)."""
-    top = _Reader(data, "", source)
+    if data is not None and not isinstance(data, Mapping):
+        raise MissionError("(top level)", f"expected a mapping, got {describe(data)}", source)
+    top = _section(data, "", source)
     try:
-        home = _geopoint(top.sub("home"), DEFAULT_HOME)
+        home = _geopoint(_sub(top, "home"), DEFAULT_HOME)
         if "vehicles" not in top.data:
-            raise MissionError("vehicles", "required", source)
-        vehicles = _vehicles(top.get("vehicles"), source)
-        specs = top.get("obstacles")
+            top.fail("vehicles", "required")
+        vehicles = _vehicles(top.raw("vehicles", None), source)
+        specs = top.raw("obstacles", None)
         shapes = tuple(parse_obstacles(specs)) if specs is not None else ()
-        pr = top.sub("ports")
-        shared = pr.integer("shared_port", None)
-        gcs = pr.integer("gcs_port", None)
-        base = pr.integer("base_port", 14540)
-        assert base is not None
-        target_host = pr.get("target_host") or "127.0.0.1"
-        bind_host = pr.get("bind_host") or "127.0.0.1"
-        for host_key, host in (("target_host", target_host), ("bind_host", bind_host)):
-            if not isinstance(host, str):
-                raise pr.err(host_key, f"expected a host name or address, got {host!r}")
+        pr = _sub(top, "ports")
         ports = PortsConfig(
-            base_port=base, shared_port=shared, gcs_port=gcs, target_host=target_host, bind_host=bind_host
+            base_port=pr.integer("base_port", 14540, minimum=0, maximum=65535),
+            shared_port=pr.optional_integer("shared_port", minimum=0, maximum=65535),
+            gcs_port=pr.optional_integer("gcs_port", minimum=0, maximum=65535),
+            target_host=_host(pr, "target_host"),
+            bind_host=_host(pr, "bind_host"),
         )
         pr.finish()
-        fr = top.sub("failsafe")
+        fr = _sub(top, "failsafe")
         d = FailsafeConfig()
         failsafe = FailsafeConfig(
-            px4_offboard_loss_s=fr.req_number("px4_offboard_loss_s", d.px4_offboard_loss_s, minimum=0.0),
-            px4_offboard_loss_action=fr.string(
-                "px4_offboard_loss_action", d.px4_offboard_loss_action, FAILSAFE_ACTIONS
+            px4_offboard_loss_s=fr.number("px4_offboard_loss_s", d.px4_offboard_loss_s, minimum=0.0),
+            px4_offboard_loss_action=fr.choice(
+                "px4_offboard_loss_action", FAILSAFE_ACTIONS, d.px4_offboard_loss_action
             ),
-            px4_offboard_stream_s=fr.req_number(
-                "px4_offboard_stream_s", d.px4_offboard_stream_s, minimum=0.0
-            ),
-            ardupilot_guided_timeout_s=fr.req_number(
+            px4_offboard_stream_s=fr.number("px4_offboard_stream_s", d.px4_offboard_stream_s, minimum=0.0),
+            ardupilot_guided_timeout_s=fr.number(
                 "ardupilot_guided_timeout_s", d.ardupilot_guided_timeout_s, minimum=0.0
             ),
-            disarm_preflight_s=fr.req_number("disarm_preflight_s", d.disarm_preflight_s, minimum=0.0),
-            takeoff_alt_m=fr.req_number("takeoff_alt_m", d.takeoff_alt_m, minimum=0.1),
-            rtl_alt_m=fr.req_number("rtl_alt_m", d.rtl_alt_m, minimum=0.0),
-            geofence_radius_m=fr.number("geofence_radius_m", None, minimum=0.0),
-            geofence_max_alt_m=fr.number("geofence_max_alt_m", None, minimum=0.0),
-            geofence_action=fr.string("geofence_action", d.geofence_action, FAILSAFE_ACTIONS),
+            disarm_preflight_s=fr.number("disarm_preflight_s", d.disarm_preflight_s, minimum=0.0),
+            takeoff_alt_m=fr.number("takeoff_alt_m", d.takeoff_alt_m, minimum=0.1),
+            rtl_alt_m=fr.number("rtl_alt_m", d.rtl_alt_m, minimum=0.0),
+            geofence_radius_m=fr.optional_number("geofence_radius_m", minimum=0.0),
+            geofence_max_alt_m=fr.optional_number("geofence_max_alt_m", minimum=0.0),
+            geofence_action=fr.choice("geofence_action", FAILSAFE_ACTIONS, d.geofence_action),
         )
         fr.finish()
         faults = []
-        raw_faults = top.get("faults") or []
-        if not isinstance(raw_faults, Sequence) or isinstance(raw_faults, str):
-            raise MissionError("faults", "expected a list", source)
+        # null, [] (or any other empty value) means no faults
+        raw_faults = check_sequence(top.raw("faults", None) or [], top.field("faults"), source)
         for i, item in enumerate(raw_faults):
-            fa = _Reader(item, f"faults[{i}]", source)
+            fa = _section(item, f"faults[{i}]", source)
             faults.append(
                 FaultConfig(
-                    kind=fa.string("kind", "", FAULT_KINDS),
-                    vehicle=fa.integer("vehicle", None, 1, 255),
-                    at_s=fa.req_number("at_s", 0.0, minimum=0.0),
-                    loss_fraction=fa.req_number("loss_fraction", 0.0, minimum=0.0),
-                    latency_ms=fa.req_number("latency_ms", 0.0, minimum=0.0),
-                    jitter_ms=fa.req_number("jitter_ms", 0.0, minimum=0.0),
-                    std_m=fa.req_number("std_m", 0.0, minimum=0.0),
+                    kind=fa.choice("kind", FAULT_KINDS),
+                    vehicle=fa.optional_integer("vehicle", minimum=1, maximum=255),
+                    at_s=fa.number("at_s", 0.0, minimum=0.0),
+                    loss_fraction=fa.number("loss_fraction", 0.0, minimum=0.0, maximum=1.0),
+                    latency_ms=fa.number("latency_ms", 0.0, minimum=0.0),
+                    jitter_ms=fa.number("jitter_ms", 0.0, minimum=0.0),
+                    std_m=fa.number("std_m", 0.0, minimum=0.0),
                 )
             )
             fa.finish()
         key: bytes | None = None
-        key_file = top.get("signing_key_file")
+        key_file = top.raw("signing_key_file", None)
         if key_file is not None:
             kp = Path(str(key_file))
             if not kp.is_absolute() and base_dir is not None:
                 kp = base_dir / kp
             key = read_signing_key(kp)
-        seed = top.integer("seed", 0, 0, 2**31 - 1)
-        assert seed is not None
         cfg = SimConfig(
             vehicles=vehicles,
             home=home,
             obstacles=shapes,
             obstacle_specs=tuple(specs or ()),
-            wind_ned_m_s=top.vector("wind_ned_m_s", (0.0, 0.0, 0.0), (2, 3)),
-            wind_gust_std_m_s=top.req_number("wind_gust_std_m_s", 0.0, minimum=0.0),
-            speedup=top.req_number("speedup", 1.0),
-            sim_rate_hz=top.req_number("sim_rate_hz", 50.0),
-            seed=seed,
+            wind_ned_m_s=top.vector3("wind_ned_m_s", (0.0, 0.0, 0.0), allow_two=True),
+            wind_gust_std_m_s=top.number("wind_gust_std_m_s", 0.0, minimum=0.0),
+            speedup=top.number("speedup", 1.0),
+            sim_rate_hz=top.number("sim_rate_hz", 50.0),
+            seed=top.integer("seed", 0, minimum=0, maximum=2**31 - 1),
             ports=ports,
             failsafe=failsafe,
             faults=tuple(faults),
-            position_rate_hz=top.req_number("position_rate_hz", 10.0),
-            collision_distance_m=top.req_number("collision_distance_m", 1.0),
-            range_sensor_max_m=top.req_number("range_sensor_max_m", 20.0),
-            range_sensor_rate_hz=top.req_number("range_sensor_rate_hz", 10.0, minimum=0.0),
-            time_constant_s=top.req_number("time_constant_s", 0.3),
-            max_accel_m_s2=top.req_number("max_accel_m_s2", 8.0),
-            max_speed_m_s=top.req_number("max_speed_m_s", 20.0),
+            position_rate_hz=top.number("position_rate_hz", 10.0),
+            collision_distance_m=top.number("collision_distance_m", 1.0),
+            range_sensor_max_m=top.number("range_sensor_max_m", 20.0),
+            range_sensor_rate_hz=top.number("range_sensor_rate_hz", 10.0, minimum=0.0),
+            time_constant_s=top.number("time_constant_s", 0.3),
+            max_accel_m_s2=top.number("max_accel_m_s2", 8.0),
+            max_speed_m_s=top.number("max_speed_m_s", 20.0),
             signing_key=key,
         )
         top.finish()

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from sitl_sim.cli import main
-from sitl_sim.config import load_config
+from sitl_sim.config import DEFAULT_HOME, PortsConfig, load_config
 from swarmctl.errors import MissionError
 
 GOOD = """
@@ -73,6 +73,12 @@ def test_layout_form(tmp_path: Path) -> None:
         ("vehicles: {count: 2}\nsigning_key_file: nope.key", "signing_key_file"),
         ("home: {lat_deg: 123}\nvehicles: {count: 1}", "home.lat_deg"),
         ("speedup: 2", "vehicles"),
+        ("vehicles: [{start_ned_m: [0, 0, 0, 0]}]", "vehicles[0].start_ned_m"),
+        ("vehicles: [{start_ned_m: [0, x]}]", "vehicles[0].start_ned_m[1]"),
+        ("vehicles: {count: 2}\nwind_ned_m_s: 3", "wind_ned_m_s"),
+        ("vehicles: {count: 2}\nports: {gcs_port: -1}", "ports.gcs_port"),
+        ("vehicles: {count: 2}\nfailsafe: {geofence_radus_m: 5}", "failsafe.geofence_radus_m"),
+        ("vehicles: {count: 2}\nfaults: [{vehicle: 1}]", "faults[0].kind"),
         ("vehicles: [1, 2", "line"),
     ],
 )
@@ -83,6 +89,14 @@ def test_bad_config_names_the_field(tmp_path: Path, text: str, field: str) -> No
         load_config(f)
     assert info.value.field.startswith(field)
     assert "\n" not in str(info.value) and str(f) in str(info.value)
+
+
+def test_null_sections_and_entries_take_the_defaults(tmp_path: Path) -> None:
+    f = tmp_path / "w.yaml"
+    f.write_text("home:\nvehicles: [~, {system_id: 7}]\nports:\nfailsafe:\nfaults:\n")
+    cfg = load_config(f)
+    assert cfg.system_ids == (1, 7) and cfg.vehicles[0].start_ned_m == (0.0, 0.0, 0.0)
+    assert cfg.home == DEFAULT_HOME and cfg.ports == PortsConfig() and cfg.faults == ()
 
 
 def test_cli_bad_option_is_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
