@@ -18,7 +18,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarmctl.link.framing import frame_v2
+from swarmctl.link.framing import crc16_mcrf4xx, frame_v2
 
 __all__ = ["Decoder", "Encoder", "MavMessage", "mavlink"]
 
@@ -109,6 +109,19 @@ class Encoder:
         return data
 
 
+def _crc_holds(data: bytes, i: int, length: int) -> bool:
+    """Whether the frame at ``data[i:i+length]`` has a valid CRC for a known message id."""
+    if data[i] == 0xFD:
+        header, msgid = 10, data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+    else:
+        header, msgid = 6, data[i + 5]
+    end = i + header + data[i + 1]
+    cls = mavlink.mavlink_map.get(msgid)
+    if cls is None or end + 2 > i + length:
+        return False
+    return crc16_mcrf4xx(data[i + 1 : end], cls.crc_extra) == int.from_bytes(data[end : end + 2], "little")
+
+
 def _next_start(data: bytes, start: int) -> int:
     """Index of the next MAVLink start byte at or after ``start``; len(data) if none."""
     found = [j for j in (data.find(b"\xfd", start), data.find(b"\xfe", start)) if j >= 0]
@@ -167,7 +180,10 @@ class Decoder:
                 msg = mav.decode(bytearray(data[i : i + length]))
             except Exception:  # bad CRC, bad signature, unpack error: one bad packet
                 self.bad += 1
-                i = _next_start(data, i + 1)  # resynchronise inside the rejected bytes
+                # A frame whose CRC holds (a wrong signature, say) has sure boundaries: skip
+                # it whole, or a start byte inside its signature would count it twice.
+                # Otherwise the length is not to be trusted: resynchronise inside it.
+                i = i + length if _crc_holds(data, i, length) else _next_start(data, i + 1)
                 continue
             out.append(msg)
             i += length

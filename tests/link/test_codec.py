@@ -41,6 +41,20 @@ def test_encoder_output_decodes_both_ways_and_signing_round_trips():
     assert wrong.feed_datagram(raw) == [] and wrong.bad == 1
 
 
+def test_a_wrongly_signed_packet_counts_once_whatever_its_signature_bytes():
+    # The signature changes with the timestamp; a 0xFD/0xFE byte inside it once made a
+    # second "bad packet" out of the rejected one's tail. 300 timestamps hit that often.
+    key = bytes(range(32))
+    enc = Encoder(255, 190, signing_key=key)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    raws = [enc.pack(hb) for _ in range(300)]
+    assert any(b"\xfd" in r[1:] or b"\xfe" in r[1:] for r in raws)  # the case is exercised
+    for raw in raws:
+        wrong = Decoder(bytes(32))
+        assert wrong.feed_datagram(raw) == [] and wrong.bad == 1
+        assert [m.get_type() for m in Decoder(key).feed_datagram(raw)] == ["HEARTBEAT"]
+
+
 def _reference(key: bytes | None, seq: int, timestamp: int) -> mavlink.MAVLink:
     ref = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     ref.seq = seq
