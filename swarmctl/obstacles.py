@@ -306,12 +306,19 @@ _KEYS: dict[str, frozenset[str]] = {
 }
 
 
+# Coordinates and sizes beyond this (10 000 km in metres) are typos, and their squares
+# overflow the geometry's float arithmetic.
+MAX_COORDINATE = 1e7
+
+
 def _number(value: Any, field_name: str, *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise MissionError(field_name, f"expected a number, got {value!r}")
     x = float(value)
     if not math.isfinite(x):
         raise MissionError(field_name, f"must be finite, got {value!r}")
+    if abs(x) > MAX_COORDINATE:
+        raise MissionError(field_name, f"must be within ±{MAX_COORDINATE:g}, got {value!r}")
     if positive and not x > 0.0:
         raise MissionError(field_name, f"must be > 0, got {value!r}")
     return x

@@ -134,13 +134,17 @@ def test_parse_errors_name_the_field(spec: object, field: str) -> None:
 
 
 def test_geometry_refused_by_a_shape_is_a_mission_error() -> None:
-    # A box so small (or so far out) that its area rounds to zero: the shape's own check
-    # must come back as one line naming the entry, not a ValueError traceback.
-    for spec in ({"type": "box", "center": [0, 0], "size": [1e-300, 1e-300]},
-                 {"type": "box", "center": [1e300, 0], "size": [1, 1]}):
-        with pytest.raises(MissionError) as info:
-            parse_obstacle(spec, field="obstacles[2]")
-        assert info.value.field == "obstacles[2]"
+    # A box so small that its area rounds to zero: the shape's own check must come back
+    # as one line naming the entry, not a ValueError traceback.
+    with pytest.raises(MissionError) as info:
+        parse_obstacle({"type": "box", "center": [0, 0], "size": [1e-300, 1e-300]}, field="obstacles[2]")
+    assert info.value.field == "obstacles[2]"
+
+
+def test_absurd_coordinates_are_refused_before_any_geometry() -> None:
+    with pytest.raises(MissionError) as info:
+        parse_obstacle({"type": "box", "center": [1e300, 0], "size": [1, 1]}, field="obstacles[2]")
+    assert info.value.field == "obstacles[2].center[0]" and "within" in info.value.reason
 
 
 def test_parse_obstacles_indexes_entries() -> None:
