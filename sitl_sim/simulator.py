@@ -552,6 +552,14 @@ class Simulator:
         links_of = self._links_of
         encoders = self.encoders
         sent = 0
+        def deliver(i: int, frame: bytes) -> None:
+            # A vehicle with a link fault goes through the fault queue (loss, latency).
+            if faulty and i in faulty:
+                self._queue(i, frame)
+            else:
+                for link in links_of[i]:
+                    link.queue(frame)
+
         # Column by column: each message type's rows are converted once for all vehicles.
         for k in np.nonzero(due.any(axis=0))[0].tolist():
             name = STREAMS[k]
@@ -562,24 +570,15 @@ class Simulator:
                 if frame is None:
                     frame = build_message(name, i, self.autopilots[i], snap, encoders[i], max_range)
                 sent += 1
-                if faulty and i in faulty:
-                    self._queue(i, frame)
-                    continue
-                for link in links_of[i]:
-                    link.queue(frame)
+                deliver(i, frame)
         for i, req in requested:
             names = [NAMES_BY_ID[m] for m in req]
             req.clear()
             if i in silent:
                 continue
             for name in names:
-                frame = build_message(name, i, self.autopilots[i], snap, encoders[i], max_range)
                 sent += 1
-                if faulty and i in faulty:
-                    self._queue(i, frame)
-                    continue
-                for link in links_of[i]:
-                    link.queue(frame)
+                deliver(i, build_message(name, i, self.autopilots[i], snap, encoders[i], max_range))
         self.stats.frames_sent += sent
         for out in (*self.vehicle_links, self.shared_link, self.gcs_link):
             if out is not None:
