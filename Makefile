@@ -4,11 +4,11 @@ PYTHON ?= python3
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: help setup test lint unit fly demo bench clean
+.PHONY: help setup test lint fly demo bench clean
 
 help:
 	@echo "make fly    - fly missions/demo.yaml against the bundled SITL (the main job)"
-	@echo "make test   - ruff, mypy and the whole pytest suite (installs what it needs)"
+	@echo "make test   - ruff, mypy, lint-imports and the whole pytest suite (installs what it needs)"
 	@echo "make bench  - run the benchmarks in bench/"
 
 $(STAMP): pyproject.toml
@@ -22,11 +22,13 @@ setup: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 test: $(STAMP)
 	@scripts/ensure-mosquitto
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 	$(BIN)/pytest
 
 fly: $(STAMP)
@@ -39,4 +41,4 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.bench_flocking
 
 clean:
-	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis .import_linter_cache

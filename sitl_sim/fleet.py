@@ -79,10 +79,6 @@ class Fleet:
         self.target_mask[i] = 1.0
         self.velocity_ff_ned_m_s[i] = 0.0
 
-    def set_velocity(self, i: int, velocity_ned_m_s: FloatArray) -> None:
-        self.target_mask[i] = 0.0
-        self.velocity_ff_ned_m_s[i] = velocity_ned_m_s
-
     def set_position(self, i: int, target_ned_m: FloatArray, velocity_ff: FloatArray | None = None) -> None:
         self.target_ned_m[i] = target_ned_m
         self.target_mask[i] = 1.0

@@ -4,7 +4,7 @@ Owns how the obstacle field is *seen*: 72 rays (5-degree sectors, sector 0 centr
 on north, clockwise, MAV_FRAME_LOCAL_NED as in the OBSTACLE_DISTANCE spec) cast
 from each vehicle against the field's exact polygon edges and circles; point
 obstacles are binned by bearing into their sector. Vectorised over vehicles.
-The field itself (``sitl_sim.world.ObstacleField``) is the world's.
+The field itself (``swarmctl.sim.world.ObstacleField``) is the world's.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.world import ObstacleField
+from swarmctl.sim.world import ObstacleField
 
 __all__ = ["SECTORS", "SECTOR_DEG", "range_scan"]
 

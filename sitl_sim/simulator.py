@@ -29,13 +29,13 @@ from scipy.spatial import cKDTree
 from sitl_sim.autopilot import NAMES_BY_ID, STREAMS, Autopilot, default_rates_hz
 from sitl_sim.codec import Decoder, Encoder
 from sitl_sim.config import SimConfig
-from sitl_sim.dynamics import KinematicState, make_dynamics
 from sitl_sim.endpoint import Link, LinkFault, open_link
 from sitl_sim.fleet import Fleet
 from sitl_sim.origins import Origins
 from sitl_sim.sensors import range_scan
 from sitl_sim.telemetry import HotRows, Snapshot, build_message
-from sitl_sim.world import ObstacleField
+from swarmctl.sim.dynamics import KinematicState, make_dynamics
+from swarmctl.sim.world import ObstacleField
 
 __all__ = ["CrashEvent", "Simulator", "VehicleTruth"]
 
@@ -396,7 +396,9 @@ class Simulator:
             return
         target = getattr(msg, "target_system", None)
         if target is None:
-            return
+            if msg.get_type() != "HEARTBEAT":
+                return
+            target = 0  # a ground station's heartbeat reaches every vehicle on the link
         targets = self.autopilots if target == 0 else [self.by_system_id.get(target)]
         for ap in targets:
             if ap is not None:

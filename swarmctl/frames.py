@@ -16,7 +16,6 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "GeoPoint",
-    "enu_from_ned",
     "geodetic_from_ned",
     "ned_from_enu",
     "ned_from_geodetic",
@@ -114,12 +113,6 @@ def geodetic_from_ned(
     n = _A_M / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
     alt = p / np.cos(lat) - n
     return np.degrees(lat), np.degrees(lon), alt
-
-
-def enu_from_ned(ned: ArrayLike) -> FloatArray:
-    """Swap a NED vector (..., 3) to ENU (east, north, up)."""
-    v = np.asarray(ned, dtype=np.float64)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
 
 
 def ned_from_enu(enu: ArrayLike) -> FloatArray:

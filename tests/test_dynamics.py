@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl_sim.dynamics import KinematicState, make_dynamics
 from swarmctl.errors import ParamsError
+from swarmctl.sim.dynamics import KinematicState, make_dynamics
 
 
 def _state(n: int = 3, d: int = 2) -> KinematicState:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl_sim.world import (
+from swarmctl.obstacles import Box, Circle, Diamond, PointSet
+from swarmctl.sim.world import (
     ObstacleField,
     WorldEdges,
     arrivals,
@@ -14,7 +15,6 @@ from sitl_sim.world import (
     paper_walls,
     random_starts,
 )
-from swarmctl.obstacles import Box, Circle, Diamond, PointSet
 
 
 def test_paper_walls_have_95_points() -> None:

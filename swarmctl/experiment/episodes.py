@@ -28,12 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from sitl_sim.dynamics import DynamicsBackend, KinematicState, make_dynamics
-from sitl_sim.world import ObstacleField, WorldEdges, arrivals, drone_collisions
 from swarmctl.experiment.metrics import EpisodeResult, mean_pairwise_distance
 from swarmctl.experiment.scenario import episode_setup
 from swarmctl.experiment.spec import ExperimentSpec
 from swarmctl.flocking import RULES, FlockOutput, Scheme, compute
+from swarmctl.sim.dynamics import DynamicsBackend, KinematicState, make_dynamics
+from swarmctl.sim.world import ObstacleField, WorldEdges, arrivals, drone_collisions
 from swarmctl.trace import Trace
 
 __all__ = ["run_episodes"]

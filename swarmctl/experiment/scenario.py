@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.world import ObstacleField, paper_layout, random_starts
 from swarmctl.experiment.spec import ExperimentSpec, LayoutSpec, place_shape
 from swarmctl.obstacles import Diamond, PointSet, Shape, parse_obstacles
+from swarmctl.sim.world import ObstacleField, paper_layout, random_starts
 
 __all__ = ["episode_rngs", "episode_setup", "make_layout"]
 

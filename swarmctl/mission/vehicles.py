@@ -12,58 +12,31 @@ from pathlib import Path
 from typing import Any, cast
 
 from swarmctl.mission.schema import AUTOPILOTS, LinkUrl, VehicleSpec
-from swarmctl.schema import Section, describe, fail
+from swarmctl.schema import Section, fail
+from swarmctl.urls import UrlError, parse_url
 
-__all__ = ["DEFAULT_SERIAL_BAUD", "parse_link_url", "parse_vehicles", "read_secret"]
+__all__ = ["parse_link_url", "parse_vehicles", "read_secret"]
 
-DEFAULT_SERIAL_BAUD = 57600
 VEHICLE_KEYS = (
     "id", "url", "system_id", "component_id", "autopilot", "altitude_m", "altitude_step_m",
     "signing_key", "signing_key_file", "signing_key_env", "count", "port",
 )
 
-_HOST_PORT = re.compile(r"^(?P<host>\[[0-9a-fA-F:]+\]|[^:/\s]*):(?P<port>\d+)$")
-_SCHEME_ALIASES = {"udp": "udpin", "tcpout": "tcp"}
-
 
 def parse_link_url(text: Any, field: str = "url", source: str | None = None) -> LinkUrl:
-    """Parse ``udpin://host:port``, ``udpout://``, ``tcp://``, ``tcpin://``, ``serial:///dev/x:baud``."""
-    if not isinstance(text, str):
-        fail(field, f"expected a URL string, got {describe(text)}", source)
-    scheme, sep, rest = text.strip().partition("://")
-    scheme = _SCHEME_ALIASES.get(scheme.lower(), scheme.lower())
-    if not sep or scheme not in ("udpin", "udpout", "tcp", "tcpin", "serial"):
-        fail(
-            field,
-            f"expected udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT, tcpin://HOST:PORT "
-            f"or serial:///dev/DEVICE[:BAUD], got {text!r}",
-            source,
-        )
-    if scheme == "serial":
-        device, baud = rest, DEFAULT_SERIAL_BAUD
-        head, colon, tail = rest.rpartition(":")
-        if colon and tail.isdigit():
-            device, baud = head, int(tail)
-        if not device:
-            fail(field, f"serial URL needs a device, e.g. serial:///dev/ttyUSB0:57600, got {text!r}",
-                 source)
-        if baud <= 0:
-            fail(field, f"baud rate must be positive, got {baud}", source)
-        return LinkUrl("serial", f"serial://{device}:{baud}", device=device, baud=baud)
-    match = _HOST_PORT.match(rest)
-    if match is None:
-        fail(field, f"expected {scheme}://HOST:PORT, got {text!r}", source)
-    host = match["host"].strip("[]").lower()
-    port = int(match["port"])
-    if not host:
-        if scheme in ("udpin", "tcpin"):
-            host = "0.0.0.0"
-        else:
-            fail(field, f"{scheme} needs a host to send to, got {text!r}", source)
-    if not 1 <= port <= 65535:
-        fail(field, f"port must be in 1..65535, got {port}", source)
-    shown = f"[{host}]" if ":" in host else host
-    return LinkUrl(cast(Any, scheme), f"{scheme}://{shown}:{port}", host=host, port=port)
+    """Parse a connection URL with the link layer's parser (:func:`swarmctl.urls.parse_url`).
+
+    A URL that fails here would fail at fly time with the same reason; it becomes a
+    :class:`MissionError` naming ``field``. Port 0 ("any free port") is refused: no
+    vehicle could reach it.
+    """
+    try:
+        ep = parse_url(text, allow_port_zero=False)
+    except UrlError as err:
+        fail(field, str(err), source)
+    if ep.scheme == "serial":
+        return LinkUrl("serial", ep.key, device=ep.host, baud=ep.port)
+    return LinkUrl(ep.scheme, ep.key, host=ep.host, port=ep.port)
 
 
 _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
