@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import getpass
+import os
 import shutil
 import socket
 import subprocess
@@ -12,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 # --- mosquitto broker (telemetry tests) ------------------------------------------------------
 
@@ -85,3 +87,15 @@ def mosquitto(tmp_path: Path) -> Iterator[MosquittoBroker]:
         yield broker
     finally:
         broker.stop()
+
+
+# --- hypothesis profiles (flocking property tests; issue 8, determinism) ---------------------
+# "ci": the same examples on every run (derandomize=True, which also means no example
+# database), so a CI failure reproduces anywhere with HYPOTHESIS_PROFILE=ci. "dev": fresh
+# random examples each run, failures replayed from .hypothesis/. Both print the
+# @reproduce_failure blob. CI (set in CI runs) selects "ci", HYPOTHESIS_PROFILE or
+# --hypothesis-profile override. Example counts are unchanged, so `make test` is no slower.
+
+settings.register_profile("ci", settings.get_profile("ci"), derandomize=True, print_blob=True)
+settings.register_profile("dev", settings.get_profile("default"), print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if "CI" in os.environ else "dev"))

@@ -46,14 +46,16 @@ class FlockOutput:
     neighbour_count: NDArray[np.int64]
 
 
-# Relative size below which a summed vector is taken as zero (eq. 12's "|v| = 0"): without it,
+# Relative size below which a vector is taken as zero (eq. 12's "|v| = 0"): without it,
 # float round-off in a perfectly balanced sum (a vehicle at its neighbours' centre) would be
-# normalised into a full-weight vector pointing anywhere.
+# normalised into a full-weight vector pointing anywhere. The same threshold keeps every
+# normalisation away from underflow: a vector near 1e-160 has a subnormal or zero |v|^2, so
+# v / |v| would be a few-bit "direction" that changes with the length unit.
 _ZERO_REL = 1e-9
 
 
-def _unit(v: FloatArray, scale: float = 0.0) -> FloatArray:
-    """eq. 12: v / |v|, or 0 where |v| <= 1e-9 * scale (scale = the vector's natural size)."""
+def _unit(v: FloatArray, scale: float) -> FloatArray:
+    """eq. 12: v / |v|, or 0 where |v| <= 1e-9 * scale (scale = the vector's natural size, > 0)."""
     norm = np.sqrt(np.einsum("...d,...d->...", v, v))[..., None]
     out: FloatArray = np.divide(v, norm, out=np.zeros_like(v), where=norm > _ZERO_REL * scale)
     return out
@@ -76,10 +78,16 @@ def _segment_max(idx: NDArray[np.intp], values: FloatArray, size: int) -> FloatA
     return out
 
 
-def _direction(edges: Edges) -> FloatArray:
-    """Unit vector of each edge's offset; 0 for coincident points (no defined direction)."""
+def _direction(edges: Edges, scale: float) -> FloatArray:
+    """Unit vector of each edge's offset; 0 for coincident points (no defined direction).
+
+    Points closer than 1e-9 * scale (scale = the rule's range c) are coincident: a test
+    ``d > 0`` would divide by a distance whose square underflowed (offsets near 1e-160).
+    """
     d = edges.distance[:, None]
-    out: FloatArray = np.divide(edges.offset, d, out=np.zeros_like(edges.offset), where=d > 0)
+    out: FloatArray = np.divide(
+        edges.offset, d, out=np.zeros_like(edges.offset), where=d > _ZERO_REL * scale
+    )
     return out
 
 
@@ -90,16 +98,21 @@ def _repulsion(
     d = edges.offset.shape[1]
     if edges.i.size == 0:
         return np.zeros(size), np.zeros((size, d))
+    push_size = c  # the natural size of the summed push, for eq. 12's zero test
     if scheme == "adaptive":
         impact = c - edges.distance**2 / c  # eq. 11, in (0, c]
-        push = -_segment_sum(edges.i, impact[:, None] * _direction(edges), size)
+        push = -_segment_sum(edges.i, impact[:, None] * _direction(edges, c), size)
         weight = gain * _segment_max(edges.i, impact, size)
     else:
-        offsets = _direction(edges) if params.conventional_repulsion == "unit" else edges.offset
+        if params.conventional_repulsion == "unit":
+            offsets = _direction(edges, c)
+            push_size = 1.0  # a sum of unit vectors has no length unit: c would break unit invariance
+        else:
+            offsets = edges.offset
         push = -_segment_sum(edges.i, offsets, size)
         has_any = np.bincount(edges.i, minlength=size) > 0
         weight = np.where(has_any, fixed, 0.0)
-    return weight, weight[:, None] * _unit(push, c)
+    return weight, weight[:, None] * _unit(push, push_size)
 
 
 def _as_batch(a: FloatArray, batch_shape: tuple[int, ...], core_ndim: int, name: str) -> FloatArray:
@@ -228,7 +241,7 @@ def compute(
     else:
         w_mi = np.full(size, fw.migration)
     weights["migration"] = np.where(has_target, w_mi, 0.0)
-    vectors["migration"] = weights["migration"][:, None] * _unit(to_target)
+    vectors["migration"] = weights["migration"][:, None] * _unit(to_target, params.perception_radius)
 
     # Alignment and cohesion (Algorithm 3)
     flat_vel = vel_b.reshape(size, d)
@@ -249,7 +262,7 @@ def compute(
     if params.min_speed is not None:
         reset = params.min_speed if params.min_speed_reset is None else params.min_speed_reset
         slow = speed < params.min_speed
-        heading = _unit(command[slow])
+        heading = _unit(command[slow], params.max_speed)
         at_rest = np.logical_not(np.any(heading, axis=1))
         heading[at_rest, 0] = 1.0  # at rest: along the first axis (+x / north)
         command[slow] = heading * reset

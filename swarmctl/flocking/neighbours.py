@@ -45,6 +45,10 @@ class Edges:
     ``i`` indexes flattened vehicles (episode * N + vehicle); ``j`` indexes the
     flattened objects seen (vehicles for vehicle edges, obstacle rows for obstacle
     edges, again flattened over the batch).
+
+    ``distance`` is the square root of the summed squares, so for offsets below about
+    1e-154 it is computed from a subnormal or zero square: right for the range tests,
+    wrong to divide by (the law counts such points as coincident, ``law._direction``).
     """
 
     i: IntArray
