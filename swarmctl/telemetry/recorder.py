@@ -6,7 +6,8 @@ Owns two writers and the names of a flight's log files.
   in or out is written as the format QGroundControl, MAVProxy and pymavlink's
   ``mavlogdump.py`` read: an 8-byte big-endian count of microseconds since the
   Unix epoch, then the raw MAVLink frame. Writes are buffered so the control
-  loop never waits for the disk.
+  loop never waits for the disk. A write error (a full disk) never reaches the
+  network: the first one is logged, kept in ``error`` and ends the recording.
 * :class:`TraceRecorder` is a control-loop tick hook (``loop.tick_hooks.append(rec)``):
   it accumulates each tick's positions, velocities, active flags, target and the
   flocking law's per-rule weights and vectors, and saves a
@@ -60,6 +61,13 @@ def flight_log_paths(spec: LogSpec, mission_name: str,
     return FlightLogPaths(d / f"{stem}.tlog", d / f"{stem}.trace.npz", d / f"{stem}.summary.json")
 
 
+def _reason(err: BaseException) -> str:
+    """An OS error as its message ("No space left on device"), anything else with its type."""
+    if isinstance(err, OSError):
+        return err.strerror or str(err)
+    return f"{type(err).__name__}: {err}"
+
+
 def _create(path: Path, what: str) -> BinaryIO:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -72,7 +80,12 @@ def _create(path: Path, what: str) -> BinaryIO:
 
 
 class TlogWriter:
-    """A link tap writing every frame to a .tlog; call ``close()`` (or use ``with``)."""
+    """A link tap writing every frame to a .tlog; call ``close()`` (or use ``with``).
+
+    After the first write error (``failed``; ``error`` says which file and why, as
+    logged once) the writer drops every further frame: the frames counted in
+    ``frames`` before it are in the file, up to the last flush.
+    """
 
     def __init__(self, path: str | Path, *, flush_interval_s: float = 1.0) -> None:
         self.path = Path(path)
@@ -82,6 +95,7 @@ class TlogWriter:
         self.frames = 0
         self.bytes = 0
         self.failed = False
+        self.error: str | None = None
 
     def __call__(self, direction: str, frame: bytes, wall_time_s: float) -> None:
         """The :data:`swarmctl.link.network.Tap` signature; direction is not stored in a tlog."""
@@ -97,23 +111,27 @@ class TlogWriter:
                 # a crash loses at most about one interval of traffic
                 self._file.flush()
                 self._last_flush_s = wall_time_s
-        except OSError as err:
+        except Exception as err:  # a tap must never raise into the network
             # a full disk must not take the flight down: stop logging, say so once
-            log.error("tlog %s: %s; no further MAVLink traffic is recorded", self.path, err)
-            self.failed = True
+            self._fail(f"{_reason(err)}; recording stopped after {self.frames} frames "
+                       "(the flight goes on)")
             self._close_quietly()
             return
         self.frames += 1
         self.bytes += len(frame) + _STAMP.size
 
     def close(self) -> None:
-        if self._file is not None:
+        f, self._file = self._file, None
+        if f is not None:
             try:
-                self._file.close()
+                f.close()  # the last flush: where a full disk shows at the end of a flight
             except OSError as err:
-                log.error("tlog %s: %s", self.path, err)
-                self.failed = True
-            self._file = None
+                self._fail(f"{_reason(err)} (last flush); the end of the recording is missing")
+
+    def _fail(self, why: str) -> None:
+        self.failed = True
+        self.error = f"{self.path}: cannot write the tlog: {why}"
+        log.error("%s", self.error)
 
     def _close_quietly(self) -> None:
         f, self._file = self._file, None

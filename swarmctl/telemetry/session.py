@@ -9,15 +9,24 @@ that wiring so the command stays short::
         telemetry.update(flight.snapshot())               # view + MQTT + summary
         for command in telemetry.commands():              # operator commands from MQTT
             ...
-        summary = telemetry.finish(timing=..., ...)       # trace + summary files, text on screen
+        summary = telemetry.finish(timing=..., ...)       # summary, trace, tlog; text on screen
 
 What is enabled follows the mission's ``log`` and ``mqtt`` sections.
+
+Safe exit: ``finish`` writes the summary JSON first, atomically (``log.summary``'s
+file in the log directory, then the ``--summary PATH`` copy), then saves the trace
+and closes the tlog, best-effort. A log that cannot be written (a full disk, during
+the flight or at its end) is one error line in the log naming the file and the OS
+error, is listed in the summary's ``log_errors`` (the summary files are rewritten,
+atomically again, when a log fails after them), and never raises out of ``finish``
+or changes the flight's outcome.
 """
 
 from __future__ import annotations
 
 import logging
 import sys
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
@@ -25,6 +34,7 @@ from typing import IO, Any, Protocol
 
 import numpy as np
 
+from swarmctl.errors import UserError
 from swarmctl.mission.schema import Mission
 from swarmctl.state import SwarmSnapshot
 from swarmctl.telemetry.commands import OperatorCommand
@@ -69,8 +79,12 @@ class FlightTelemetry:
         self.mission = mission
         self.started = (started or datetime.now(UTC)).astimezone(UTC)
         self.paths: FlightLogPaths = flight_log_paths(mission.log, mission.name, self.started)
-        self.summary_path = Path(summary_path) if summary_path is not None else (
-            self.paths.summary if mission.log.summary else None)
+        # the --summary copy; the log directory's own summary comes first (log.summary)
+        self.summary_path = Path(summary_path) if summary_path is not None else None
+        targets = [self.paths.summary] if mission.log.summary else []
+        if self.summary_path is not None and self.summary_path not in targets:
+            targets.append(self.summary_path)
+        self.summary_paths: tuple[Path, ...] = tuple(targets)
         self.stream = stream or sys.stdout
         self.tlog: TlogWriter | None = None
         self.trace: TraceRecorder | None = None
@@ -80,6 +94,8 @@ class FlightTelemetry:
             mission.name, self.started, conflict_distance_m=mission.failsafe.min_separation_m)
         self.bridge: Any = None  # MqttBridge, imported only when the mission uses MQTT
         self.summary: FlightSummary | None = None
+        self.log_errors: list[str] = []   # one line per log that could not be written
+        self._written: list[Path] = []    # summary files and trace, written whole
 
     async def __aenter__(self) -> FlightTelemetry:
         m = self.mission
@@ -149,17 +165,35 @@ class FlightTelemetry:
         return out
 
     def finish(self, *, print_summary: bool = True, **overrides: Any) -> FlightSummary:
-        """Save the trace and the summary JSON, print the summary; ``overrides`` go to
-        :meth:`SummaryAccumulator.finish` (duration_s, min_separation_m, timing, notes...)."""
+        """Write the summary JSON, then the trace and the tlog; print the summary.
+
+        ``overrides`` go to :meth:`SummaryAccumulator.finish` (duration_s,
+        min_separation_m, timing, notes...). Never raises for a log that cannot be
+        written (see the module docstring); ``log_errors`` lists them.
+        """
         if self.view is not None:
             self.view.close()
-        summary = self.accumulator.finish(**overrides)
-        self.summary = summary
+        self._written = []
+        if self.tlog is not None and self.tlog.error is not None:
+            self._log_error(self.tlog.error, logged=True)  # failed during the flight
+        summary = replace(self.accumulator.finish(**overrides), log_errors=tuple(self.log_errors))
+        # 1. the summary, first and atomically: whatever fails next, it is on disk
+        summaries = [p for p in self.summary_paths if self._write_summary(summary, p)]
+        # 2. the logs, best-effort
         if self.trace is not None and len(self.trace):
-            path = self.trace.save(self.paths.trace)
-            log.info("trace of %d ticks written to %s", len(self.trace), path)
-        if self.summary_path is not None:
-            summary.write_json(self.summary_path)
+            self._save_trace()
+        if self.tlog is not None:
+            self.tlog.close()  # the last flush
+            if self.tlog.error is not None:
+                self._log_error(self.tlog.error, logged=True)
+        # 3. a log (or a summary copy) that failed after the summary went out: record it there
+        if len(self.log_errors) > len(summary.log_errors):
+            summary = replace(summary, log_errors=tuple(self.log_errors))
+            for p in summaries:
+                self._write_summary(summary, p)  # on error the first version stays, whole
+            # a failed rewrite is reported (log, screen), not in the file
+            summary = replace(summary, log_errors=tuple(self.log_errors))
+        self.summary = summary
         if print_summary:
             print(summary.text(), file=self.stream)
             written = [str(p) for p in self.written_files()]
@@ -167,12 +201,50 @@ class FlightTelemetry:
                 print(f"  files: {', '.join(written)}", file=self.stream)
         return summary
 
+    def _log_error(self, message: str, *, logged: bool = False) -> None:
+        if message in self.log_errors:
+            return
+        self.log_errors.append(message)
+        if not logged:
+            log.error("%s", message)
+
+    def _write_summary(self, summary: FlightSummary, path: Path) -> bool:
+        try:
+            summary.write_json(path)
+        except UserError as err:  # an OSError, as one line naming the file
+            self._log_error(str(err))
+            return False
+        except Exception as err:  # a bug must not lose the other files or the outcome
+            log.exception("%s: cannot write the summary", path)
+            self._log_error(f"{path}: cannot write the summary: {type(err).__name__}: {err}",
+                            logged=True)
+            return False
+        if path not in self._written:
+            self._written.append(path)
+        return True
+
+    def _save_trace(self) -> None:
+        assert self.trace is not None
+        path = self.paths.trace
+        try:
+            self.trace.save(path)
+        except UserError as err:
+            self._log_error(str(err))
+            return
+        except Exception as err:
+            log.exception("%s: cannot write the trace", path)
+            self._log_error(f"{path}: cannot write the trace: {type(err).__name__}: {err}",
+                            logged=True)
+            return
+        log.info("trace of %d ticks written to %s", len(self.trace), path)
+        self._written.append(path)
+
     def written_files(self) -> list[Path]:
+        """The files of this flight written whole: tlog, trace, summaries (after ``finish``)."""
         files: list[Path] = []
-        if self.tlog is not None and self.tlog.frames:
+        if self.tlog is not None and self.tlog.frames and not self.tlog.failed:
             files.append(self.paths.tlog)
-        if self.trace is not None and self.paths.trace.exists():
+        if self.paths.trace in self._written:
             files.append(self.paths.trace)
-        if self.summary_path is not None and self.summary_path.exists():
-            files.append(self.summary_path)
+        files += [p for p in self.summary_paths if p in self._written]
         return files

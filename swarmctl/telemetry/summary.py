@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from swarmctl.errors import UserError
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
+from swarmctl.telemetry.atomic import write_atomic
 from swarmctl.telemetry.jsonsafe import dumps
 
 __all__ = ["FlightSummary", "SummaryAccumulator", "VehicleOutcome"]
@@ -64,6 +65,9 @@ class FlightSummary:
     # pairs of flying vehicles seen closer than failsafe.min_separation_m: (a, b, closest m)
     conflicts: tuple[tuple[str, str, float], ...] = ()
     conflict_distance_m: float = 0.0
+    # logs of this flight that could not be written (tlog, trace, a summary copy): one line
+    # each naming the file and the error; they never change the flight's outcome
+    log_errors: tuple[str, ...] = ()
 
     @property
     def arrived(self) -> tuple[str, ...]:
@@ -101,6 +105,7 @@ class FlightSummary:
             "waypoint_count": self.waypoint_count,
             "timing": dict(self.timing),
             "notes": list(self.notes),
+            "log_errors": list(self.log_errors),
             "conflict_distance_m": self.conflict_distance_m,
             "conflicts": [{"vehicles": [a, b], "closest_m": d} for a, b, d in self.conflicts],
             "vehicles": [
@@ -125,10 +130,11 @@ class FlightSummary:
         return dumps(self.to_dict(), indent=2) + "\n"
 
     def write_json(self, path: str | Path) -> Path:
+        """Write atomically (see :mod:`swarmctl.telemetry.atomic`): an existing file is
+        replaced whole or, on any error, left as it was."""
         p = Path(path)
         try:
-            p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_text(self.to_json(), encoding="utf-8")
+            write_atomic(p, self.to_json().encode("utf-8"))
         except OSError as err:
             raise UserError(f"{p}: cannot write the summary: {err.strerror or err}") from None
         return p
@@ -167,6 +173,7 @@ class FlightSummary:
             lines.append(f"  control ticks: jitter p50 {ms('jitter_p50_s')}, p99 "
                          f"{ms('jitter_p99_s')}; compute p99 {ms('compute_p99_s')}")
         lines += [f"  note: {note}" for note in self.notes]
+        lines += [f"  log error: {e}" for e in self.log_errors]
         return "\n".join(lines)
 
 

@@ -96,11 +96,14 @@ async def test_without_mqtt_or_logs_nothing_is_written(tmp_path: Path) -> None:
     assert summary.vehicles[0].vehicle_id == "px4-1"
 
 
-async def test_summary_path_option_wins(tmp_path: Path) -> None:
+async def test_summary_path_option_writes_a_copy(tmp_path: Path) -> None:
     mission = parse_mission(mission_dict(tmp_path / "logs", None))
     target = tmp_path / "elsewhere" / "s.json"
     async with FlightTelemetry(mission, stream=io.StringIO(), summary_path=target,
-                               view=False) as telemetry:
+                               view=False, started=datetime(2026, 1, 1, tzinfo=UTC)) as telemetry:
         telemetry.update(swarm(0.0, (vehicle(1),)))
         telemetry.finish(print_summary=False)
     assert read_json(target)["mission"] == "wired"
+    own = tmp_path / "logs" / "wired-20260101-000000.summary.json"
+    assert own.read_text() == target.read_text()
+    assert telemetry.written_files()[-2:] == [own, target]
