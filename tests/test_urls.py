@@ -17,8 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmctl.errors import MissionError
-from swarmctl.link.url import UrlError, parse_url
 from swarmctl.mission import Mission, parse_link_url, parse_mission
+from swarmctl.urls import UrlError, parse_url
 
 
 def mission_with(url: str) -> dict[str, Any]:

@@ -7,8 +7,8 @@ differences live in ``autopilots.py``.
 
 from swarmctl.link.clock import Clock, ScaledClock, WallClock
 from swarmctl.link.network import VELOCITY_TYPE_MASK, CommandResult, Network
-from swarmctl.link.url import Endpoint, UrlError, parse_url
 from swarmctl.link.vehicle import GlobalPosition, LinkStats, SensedRanges, VehicleState
+from swarmctl.urls import Endpoint, UrlError, parse_url
 
 __all__ = [
     "VELOCITY_TYPE_MASK",

@@ -23,8 +23,8 @@ from typing import Any
 from swarmctl.link.clock import Clock, WallClock
 from swarmctl.link.codec import Decoder, Encoder, MavMessage, mavlink
 from swarmctl.link.transport import Peer, Transport, open_transport
-from swarmctl.link.url import Endpoint, parse_url
 from swarmctl.link.vehicle import GlobalPosition, SensedRanges, VehicleState
+from swarmctl.urls import Endpoint, parse_url
 
 __all__ = ["CommandResult", "Network", "Tap"]
 
@@ -39,8 +39,6 @@ _DUPLICATE_WINDOW_S = 3.0
 _RESULT_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 # type_mask bits are "ignore" flags: keep only vx, vy, vz (ignore position, accel, yaw, yaw rate).
 VELOCITY_TYPE_MASK = 0x0DC7
-# Position only: ignore velocity, acceleration, yaw, yaw rate.
-POSITION_TYPE_MASK = 0x0DF8
 
 
 @dataclass(frozen=True)
@@ -56,9 +54,16 @@ class CommandResult:
     def accepted(self) -> bool:
         return bool(self.result == mavlink.MAV_RESULT_ACCEPTED)
 
+    @property
+    def in_progress(self) -> bool:
+        """The vehicle said IN_PROGRESS and no final COMMAND_ACK came within the in-progress wait."""
+        return bool(self.result == _RESULT_IN_PROGRESS)
+
     def describe(self) -> str:
         if self.result is None:
             return f"no COMMAND_ACK after {self.attempts} attempt(s)"
+        if self.result == _RESULT_IN_PROGRESS:
+            return f"IN_PROGRESS, no final COMMAND_ACK (after {self.attempts} attempt(s))"
         enum = mavlink.enums["MAV_RESULT"].get(self.result)
         return enum.name if enum is not None else f"MAV_RESULT {self.result}"
 
@@ -170,6 +175,12 @@ def _handle_command_ack(net: Network, v: VehicleState, msg: MavMessage, _: Any) 
     net._on_ack(v.system_id, msg.command, msg.result)
 
 
+def _handle_param_value(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    # Parameter reads (swarmctl.link.params.read_params) listen while they wait.
+    for listener in list(net.param_listeners):
+        listener(v.system_id, msg)
+
+
 _Handler = Callable[["Network", VehicleState, MavMessage, tuple[str, Peer]], None]
 
 _HANDLERS: dict[int, _Handler] = {
@@ -184,6 +195,7 @@ _HANDLERS: dict[int, _Handler] = {
     mavlink.MAVLINK_MSG_ID_STATUSTEXT: _handle_statustext,
     mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: _handle_obstacle_distance,
     mavlink.MAVLINK_MSG_ID_COMMAND_ACK: _handle_command_ack,
+    mavlink.MAVLINK_MSG_ID_PARAM_VALUE: _handle_param_value,
 }
 
 
@@ -194,7 +206,8 @@ def _ignore(net: Network, v: VehicleState, msg: MavMessage, src: tuple[str, Peer
 class _Pending:
     def __init__(self) -> None:
         self.future: asyncio.Future[int] = asyncio.get_running_loop().create_future()
-        self.in_progress = False
+        # Controller time of the first MAV_RESULT_IN_PROGRESS, None until one arrives.
+        self.in_progress_since: float | None = None
 
 
 class Network:
@@ -221,6 +234,8 @@ class Network:
         self.expected_autopilot: dict[int, int] = {}
         self.problems: list[str] = []
         self.taps: list[Tap] = []
+        # Called with (system id, PARAM_VALUE) for every PARAM_VALUE heard.
+        self.param_listeners: list[Callable[[int, MavMessage], None]] = []
         self.bad_packets = 0
         self.unexpected_acks = 0
         self._pending: dict[tuple[int, int], _Pending] = {}
@@ -321,6 +336,8 @@ class Network:
             v.transport, v.peer = transport, peer
         elif (v.transport.endpoint.key, v.peer) != src and msg.get_msgId() != 0:
             return  # telemetry from a second claimant of this id: do not mix it in
+        if v.last_heartbeat is not None:  # heard from, once it has said what it is
+            v.last_heard = now
         try:
             _HANDLERS.get(msg.get_msgId(), _ignore)(self, v, msg, src)
         except Exception:  # a malformed field must not stop the link
@@ -389,18 +406,6 @@ class Network:
             out.append(True)
         return out
 
-    def send_position_local_ned(self, system_id: int, position_local_ned_m: Iterable[float]) -> bool:
-        """Position setpoint in the vehicle's OWN local frame (about its EKF origin)."""
-        v = self.vehicles.get(system_id)
-        if v is None:
-            return False
-        n, e, d = (float(x) for x in position_local_ned_m)
-        msg = mavlink.MAVLink_set_position_target_local_ned_message(
-            self.time_boot_ms(), system_id, v.component_id, mavlink.MAV_FRAME_LOCAL_NED,
-            POSITION_TYPE_MASK, n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-        )  # fmt: skip
-        return self.send(system_id, msg)
-
     # ------------------------------------------------------------ commands
 
     def _on_ack(self, system_id: int, command: int, result: int) -> None:
@@ -410,7 +415,8 @@ class Network:
             log.info("vehicle %d: unexpected COMMAND_ACK for command %d", system_id, command)
             return
         if result == _RESULT_IN_PROGRESS:
-            pending.in_progress = True
+            if pending.in_progress_since is None:
+                pending.in_progress_since = self.clock.now()
             return
         pending.future.set_result(result)
 
@@ -422,14 +428,26 @@ class Network:
         *,
         timeout_s: float = 1.0,
         retries: int = 3,
+        in_progress_timeout_s: float | None = None,
+        confirmation: int = 0,
     ) -> CommandResult:
         """Send COMMAND_LONG and wait for its COMMAND_ACK; resend (confirmation + 1) on silence.
+
+        ``MAV_RESULT_IN_PROGRESS`` means the vehicle has the command and is working on
+        it: from then on nothing is resent, and the wait for the final ACK extends to
+        ``in_progress_timeout_s`` (controller time, counted from the first IN_PROGRESS;
+        default 3 x ``timeout_s``). If no final ACK comes by then, the result is
+        IN_PROGRESS (:attr:`CommandResult.in_progress`), for telemetry to decide.
+
+        ``confirmation`` is the first copy's confirmation field: a caller that resends
+        by itself (one copy per call, ``retries=0``) passes how many copies it sent before.
 
         Commands of the same number to the same vehicle run one at a time, because an
         ack names only the command, not which request it answers.
         """
         p = [float(x) for x in params]
         p += [0.0] * (7 - len(p))
+        in_progress_wait_s = 3.0 * timeout_s if in_progress_timeout_s is None else in_progress_timeout_s
         key = (system_id, command)
         lock = self._command_locks.setdefault(key, asyncio.Lock())
         async with lock:
@@ -437,24 +455,37 @@ class Network:
             pending = _Pending()
             self._pending[key] = pending
             try:
-                for confirmation in range(retries + 1):
+                for copy in range(retries + 1):
                     attempts += 1
                     v = self.vehicles.get(system_id)
                     msg = mavlink.MAVLink_command_long_message(
-                        system_id, v.component_id if v else 1, command, confirmation % 256, *p
+                        system_id, v.component_id if v else 1, command, (confirmation + copy) % 256, *p
                     )
                     self.send(system_id, msg)
-                    try:
-                        async with asyncio.timeout(self.clock.wall_s(timeout_s)):
-                            result = await asyncio.shield(pending.future)
+                    result = await self._ack_within(pending, timeout_s)
+                    if result is not None:
                         return CommandResult(system_id, command, result, attempts)
-                    except TimeoutError:
-                        if pending.in_progress:  # the vehicle said it is working on it
-                            pending.in_progress = False
-                            continue
-                return CommandResult(system_id, command, None, attempts)
+                    if pending.in_progress_since is not None:
+                        break  # the vehicle has it: wait for the final ACK, do not resend
+                if pending.in_progress_since is None:
+                    return CommandResult(system_id, command, None, attempts)
+                remaining_s = pending.in_progress_since + in_progress_wait_s - self.clock.now()
+                result = await self._ack_within(pending, remaining_s)
+                if result is None:
+                    result = _RESULT_IN_PROGRESS
+                return CommandResult(system_id, command, result, attempts)
             finally:
                 del self._pending[key]
+
+    async def _ack_within(self, pending: _Pending, timeout_s: float) -> int | None:
+        """The final MAV_RESULT of ``pending`` if it arrives within ``timeout_s`` (controller time)."""
+        if timeout_s <= 0.0 and not pending.future.done():
+            return None
+        try:
+            async with asyncio.timeout(self.clock.wall_s(max(0.0, timeout_s))):
+                return await asyncio.shield(pending.future)
+        except TimeoutError:
+            return None
 
     async def request_message_intervals(
         self, system_id: int, rates_hz: Mapping[int, float], *, timeout_s: float = 1.0

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from swarmctl.errors import LinkError
-from swarmctl.link.url import Endpoint
+from swarmctl.urls import Endpoint
 
 __all__ = ["Peer", "Receiver", "Transport", "open_transport"]
 

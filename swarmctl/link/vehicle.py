@@ -87,6 +87,7 @@ class VehicleState:
     system_status: int = 0
     landed_state: int = 0  # MAV_LANDED_STATE; 0 = undefined
     last_heartbeat: float | None = None
+    last_heard: float | None = None  # any packet from it (after its first heartbeat)
     first_heartbeat: float | None = None
     global_position: GlobalPosition | None = None
     local_position_ned_m: tuple[float, float, float] | None = None
@@ -109,6 +110,11 @@ class VehicleState:
     @property
     def armed(self) -> bool:
         return bool(self.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+
+    def silence_s(self, now: float) -> float:
+        """Seconds since anything was heard from it (inf before its first heartbeat)."""
+        last = self.last_heard if self.last_heard is not None else self.last_heartbeat
+        return math.inf if last is None else now - last
 
     def heartbeat_age_s(self, now: float) -> float:
         return math.inf if self.last_heartbeat is None else now - self.last_heartbeat

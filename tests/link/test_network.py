@@ -10,8 +10,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarmctl.errors import LinkError
+from swarmctl.link.clock import ScaledClock
 from swarmctl.link.network import VELOCITY_TYPE_MASK, Network
-from swarmctl.link.url import UrlError, parse_url
+from swarmctl.urls import UrlError, parse_url
 from tests.link.fake_vehicle import FakeVehicle, until
 
 
@@ -90,6 +91,122 @@ async def test_denied_command_reports_the_result():
         assert await until(lambda: 1 in net.vehicles)
         res = await net.command_long(1, mavlink.MAV_CMD_DO_SET_MODE, (1, 6), timeout_s=0.5)
         assert not res.accepted and res.describe() == "MAV_RESULT_DENIED"
+        fake.close()
+
+
+def _later_ack(fake: FakeVehicle, msg: Any, delays_s: list[float], results: list[int]) -> None:
+    """After answering ``msg`` IN_PROGRESS, send further acks for it ``delays_s`` later (real time)."""
+    loop = asyncio.get_running_loop()
+    for delay, result in zip(delays_s, results, strict=True):
+        ack = mavlink.MAVLink_command_ack_message(
+            msg.command, result, 50, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        loop.call_later(delay, fake.send, ack)
+
+
+async def test_in_progress_waits_for_the_final_ack_without_resending():
+    fake: FakeVehicle
+
+    def working(msg: Any) -> int:
+        # Progress at 0.15 s and 0.3 s, the final ACCEPTED at 0.45 s: all past the 0.1 s ack timeout.
+        _later_ack(fake, msg, [0.15, 0.3, 0.45], [mavlink.MAV_RESULT_IN_PROGRESS] * 2 + [0])
+        return int(mavlink.MAV_RESULT_IN_PROGRESS)
+
+    async with Network() as net:
+        addr = await _listen(net)
+        fake = await FakeVehicle(1, addr, ack_policy=working).start()
+        fake.heartbeat()
+        assert await until(lambda: 1 in net.vehicles)
+        res = await net.command_long(
+            1, mavlink.MAV_CMD_NAV_TAKEOFF, timeout_s=0.1, retries=3, in_progress_timeout_s=2.0
+        )
+        assert res.accepted and res.attempts == 1
+        assert [c.confirmation for c in fake.commands] == [0]  # no resend while in progress
+        assert net.unexpected_acks == 0
+        fake.close()
+
+
+async def test_in_progress_then_failed_reports_the_final_result():
+    fake: FakeVehicle
+
+    def working(msg: Any) -> int:
+        _later_ack(fake, msg, [0.2], [mavlink.MAV_RESULT_FAILED])
+        return int(mavlink.MAV_RESULT_IN_PROGRESS)
+
+    async with Network() as net:
+        addr = await _listen(net)
+        fake = await FakeVehicle(1, addr, ack_policy=working).start()
+        fake.heartbeat()
+        assert await until(lambda: 1 in net.vehicles)
+        res = await net.command_long(1, mavlink.MAV_CMD_NAV_TAKEOFF, timeout_s=0.1, retries=3)
+        assert res.result == mavlink.MAV_RESULT_FAILED and res.attempts == 1
+        assert len(fake.commands) == 1
+        fake.close()
+
+
+async def test_in_progress_without_a_final_ack_is_bounded_and_says_in_progress():
+    async with Network() as net:
+        addr = await _listen(net)
+        fake = await FakeVehicle(
+            1, addr, ack_policy=lambda m: mavlink.MAV_RESULT_IN_PROGRESS
+        ).start()
+        fake.heartbeat()
+        assert await until(lambda: 1 in net.vehicles)
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        res = await net.command_long(
+            1, mavlink.MAV_CMD_NAV_TAKEOFF, timeout_s=0.1, retries=3, in_progress_timeout_s=0.4
+        )
+        elapsed = loop.time() - t0
+        assert res.in_progress and not res.accepted
+        assert res.result == mavlink.MAV_RESULT_IN_PROGRESS and res.attempts == 1
+        assert "IN_PROGRESS" in res.describe()
+        assert len(fake.commands) == 1
+        assert 0.35 <= elapsed < 1.0  # the in-progress wait, not 4 x 0.1 s of resends nor forever
+        # The default bound is 3 x timeout_s.
+        t0 = loop.time()
+        res = await net.command_long(1, mavlink.MAV_CMD_NAV_TAKEOFF, timeout_s=0.1, retries=0)
+        assert res.in_progress and 0.25 <= loop.time() - t0 < 0.8
+        fake.close()
+
+
+async def test_in_progress_after_a_lost_first_copy_stops_the_resends():
+    fake: FakeVehicle
+    seen: list[int] = []
+
+    def drop_first_then_work(msg: Any) -> int | None:
+        seen.append(msg.confirmation)
+        if len(seen) == 1:
+            return None
+        _later_ack(fake, msg, [0.25], [0])
+        return int(mavlink.MAV_RESULT_IN_PROGRESS)
+
+    async with Network() as net:
+        addr = await _listen(net)
+        fake = await FakeVehicle(1, addr, ack_policy=drop_first_then_work).start()
+        fake.heartbeat()
+        assert await until(lambda: 1 in net.vehicles)
+        res = await net.command_long(1, mavlink.MAV_CMD_NAV_TAKEOFF, timeout_s=0.1, retries=5)
+        assert res.accepted and res.attempts == 2
+        assert seen == [0, 1]
+        fake.close()
+
+
+async def test_scaled_clock_scales_the_in_progress_wait():
+    async with Network(clock=ScaledClock(10.0)) as net:
+        addr = await _listen(net)
+        fake = await FakeVehicle(
+            1, addr, ack_policy=lambda m: mavlink.MAV_RESULT_IN_PROGRESS
+        ).start()
+        fake.heartbeat()
+        assert await until(lambda: 1 in net.vehicles)
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        # 3 s of controller time at 10x: 0.3 s of wall time.
+        res = await net.command_long(
+            1, mavlink.MAV_CMD_NAV_TAKEOFF, timeout_s=1.0, retries=1, in_progress_timeout_s=3.0
+        )
+        assert res.in_progress and 0.25 <= loop.time() - t0 < 0.8
         fake.close()
 
 
