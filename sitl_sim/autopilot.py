@@ -1,11 +1,12 @@
 """One vehicle's simulated flight controller: commands, modes, setpoints, failsafes.
 
 Owns the state machine (arm/disarm, takeoff, land, RTL, PX4 OFFBOARD / ArduPilot
-GUIDED, offboard-loss and geofence failsafes, auto-disarm) and the reply to every
-command (COMMAND_ACK with PX4-like results). Flavour numbers come from the
-profile in ``flavours.py``; motion goes through the vehicle's row of the shared
-:class:`~sitl_sim.fleet.Fleet`. Input is decoded pymavlink messages, output is
-pymavlink message objects handed to ``send``; no sockets, no clock of its own.
+GUIDED, offboard-loss, ground-station-loss and geofence failsafes, auto-disarm)
+and the reply to every command (COMMAND_ACK with PX4-like results). Flavour
+numbers come from the profile in ``flavours.py``; motion goes through the
+vehicle's row of the shared :class:`~sitl_sim.fleet.Fleet`. Input is decoded
+pymavlink messages, output is pymavlink message objects handed to ``send``; no
+sockets, no clock of its own.
 """
 
 from __future__ import annotations
@@ -172,6 +173,15 @@ class Autopilot:
         self.setpoint_is_velocity = False
         self.setpoint_timed_out = False
         self.rejected_setpoints = 0
+        # Ground-station heartbeats: sim time last heard (None: never), whether the link
+        # counts as lost, whether the loss failsafe acted, and PX4's delayed action
+        # (due time, action) after COM_FAIL_ACT_T in Hold.
+        self.gcs_heard_s: float | None = None
+        self.gcs_lost = False
+        self.gcs_loss_acted = False
+        self.gcs_loss_due: tuple[float, Behaviour] | None = None
+        # In HOLD/LAND/RTL because OFFBOARD lost its setpoints (PX4 still "means" OFFBOARD).
+        self.after_setpoint_loss = False
         self.now_s = 0.0
         # Views into the simulator's (N, len(STREAMS)) schedule arrays.
         self.rates_hz = rates_hz
@@ -180,6 +190,7 @@ class Autopilot:
         self.cruise_speed_m_s = self.fs.cruise_speed_m_s
         fleet.hold_here(index)
         self._handlers: dict[str, Callable[[Any], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
             "SET_MODE": self._on_set_mode_msg,
@@ -222,6 +233,10 @@ class Autopilot:
         )
 
     def _set_behaviour(self, behaviour: Behaviour, custom_mode: int | None = None) -> None:
+        # A mode change (or disarm) clears pending failsafe actions, as PX4's
+        # ClearCondition::OnModeChangeOrDisarm; failsafes set their flags after calling this.
+        self.after_setpoint_loss = False
+        self.gcs_loss_due = None
         self.behaviour = behaviour
         self.custom_mode = self.profile.mode_of(behaviour) if custom_mode is None else custom_mode
         i = self.index
@@ -284,6 +299,20 @@ class Autopilot:
         if target_system not in (0, self.system_id):
             return False
         return target_component is None or target_component in (0, 1)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        # PX4 counts any MAV_TYPE_GCS heartbeat (mavlink_receiver -> Commander::dataLinkCheck);
+        # ArduPilot only SYSID_MYGCS's, of any type (GCS_MAVLINK::handle_heartbeat).
+        gcs_id = self.profile.gcs_system_id
+        if gcs_id is None and msg.type != mavlink.MAV_TYPE_GCS:
+            return
+        if gcs_id is not None and msg.get_srcSystem() != gcs_id:
+            return
+        self.gcs_heard_s = self.now_s
+        if self.gcs_lost:
+            self.gcs_lost = False
+            self.gcs_loss_acted = False
+            self.statustext("Ground station connection regained")
 
     def _on_command_int(self, msg: Any) -> None:
         if not self._addressed(msg.target_system, msg.target_component):
@@ -368,6 +397,8 @@ class Autopilot:
 
     def disarm(self, reason: str) -> None:
         self.armed = False
+        if self.profile.gcs_loss_level_triggered:
+            self.gcs_loss_acted = False  # PX4 clears failsafe actions on disarm
         self.fleet.motors_on[self.index] = False
         self.landed_state = LandedState.ON_GROUND if self._on_ground() else self.landed_state
         if self.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
@@ -662,6 +693,7 @@ class Autopilot:
                 self.landed_state = LandedState.ON_GROUND
                 self.statustext("Crashed: vehicle down", mavlink.MAV_SEVERITY_EMERGENCY)
             return
+        self._check_gcs_link()
         on_ground = self._on_ground()
         if not self.armed:
             self.landed_state = LandedState.ON_GROUND if on_ground else LandedState.IN_AIR
@@ -705,10 +737,57 @@ class Autopilot:
                 return
             self.statustext("Failsafe: offboard setpoints lost", mavlink.MAV_SEVERITY_WARNING)
             self._failsafe(self.profile.loss_action)
+            self.after_setpoint_loss = True
         elif self.setpoint_is_velocity:
             # ArduPilot GUIDED: velocity commands expire, the vehicle stops and stays GUIDED.
             self.statustext("Guided velocity timeout: stopping", mavlink.MAV_SEVERITY_WARNING)
             self.fleet.hold_here(self.index)
+
+    def _check_gcs_link(self) -> None:
+        """Ground-station loss: PX4 NAV_DLL_ACT after COM_DL_LOSS_T, ArduPilot FS_GCS_ENABLE."""
+        p = self.profile
+        if self.gcs_heard_s is None or p.gcs_loss_action is None:
+            return  # never heard a ground station (both autopilots wait for one), or disabled
+        if not self.gcs_lost and self.now_s - self.gcs_heard_s > p.gcs_loss_s:
+            self.gcs_lost = True
+            self.statustext("Connection to ground station lost", mavlink.MAV_SEVERITY_WARNING)
+            if not p.gcs_loss_level_triggered:
+                self.gcs_loss_acted = True  # ArduPilot: one event per loss, armed or not
+                self._gcs_loss_event()
+                return
+        if self.gcs_loss_due is not None and self.now_s >= self.gcs_loss_due[0]:
+            action = self.gcs_loss_due[1]
+            self.gcs_loss_due = None
+            if not self.armed:
+                return
+            self.statustext(f"Failsafe: ground station lost, {action.value}", mavlink.MAV_SEVERITY_WARNING)
+            self._failsafe(action)
+            return
+        if self.gcs_lost and p.gcs_loss_level_triggered and self.armed and not self.gcs_loss_acted:
+            self._gcs_loss_event()
+
+    def _gcs_loss_event(self) -> None:
+        p = self.profile
+        if not self.armed:
+            return
+        if p.gcs_loss_disarms_on_ground and self.landed_state == LandedState.ON_GROUND:
+            self.disarm("GCS failsafe: disarming")  # Copter::should_disarm_on_failsafe
+            return
+        action = p.gcs_loss_response(self.behaviour, self.after_setpoint_loss)
+        if action is None:
+            return  # ignored in this mode: PX4 checks again if the mode changes
+        self.gcs_loss_acted = True
+        if p.gcs_loss_delay_s > 0 and action is not Behaviour.HOLD:
+            # PX4 COM_FAIL_ACT_T: Hold first, then the action, unless the mode changes meanwhile.
+            self.statustext(
+                f"Failsafe: ground station lost, hold, {action.value} in {p.gcs_loss_delay_s:g} s",
+                mavlink.MAV_SEVERITY_WARNING,
+            )
+            self._failsafe(Behaviour.HOLD)
+            self.gcs_loss_due = (self.now_s + p.gcs_loss_delay_s, action)
+            return
+        self.statustext(f"Failsafe: ground station lost, {action.value}", mavlink.MAV_SEVERITY_WARNING)
+        self._failsafe(action)
 
     def _failsafe(self, action: Behaviour) -> None:
         if action is Behaviour.LAND:

@@ -59,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", type=Path, help="write ground truth and crash events here (JSON lines)")
     p.add_argument("--log-rate", type=float, default=1.0, help="truth snapshots per sim second")
     p.add_argument("--quiet", "-q", action="store_true", help="no banner, no event lines")
+    p.add_argument(
+        "--stop-on-stdin-eof",
+        action="store_true",
+        help="stop when stdin reaches end of file (a parent's pipe: stop when the parent is gone)",
+    )
     return p
 
 
@@ -154,7 +159,22 @@ def config_from_args(args: argparse.Namespace) -> Any:
     return config_from_dict(data, source, base_dir)
 
 
-async def _serve(config: Any, quiet: bool, log_path: Path | None, log_rate_hz: float) -> None:
+class _EofWatch(asyncio.Protocol):
+    """Reads (and drops) stdin; its end of file, or an error, sets ``stop``."""
+
+    def __init__(self, stop: asyncio.Event) -> None:
+        self.stop = stop
+
+    def eof_received(self) -> bool | None:
+        self.stop.set()
+        return None
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.stop.set()
+
+
+async def _serve(config: Any, quiet: bool, log_path: Path | None, log_rate_hz: float,
+                 stop_on_stdin_eof: bool = False) -> None:
     from sitl_sim.simulator import CrashEvent, Simulator
     from sitl_sim.truthlog import TruthLog
 
@@ -162,6 +182,13 @@ async def _serve(config: Any, quiet: bool, log_path: Path | None, log_rate_hz: f
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    if stop_on_stdin_eof:
+        # swarmctl fly --sitl: our stdin is a pipe only the controller holds, so it ends
+        # when the controller does, however it ends (even SIGKILL)
+        try:
+            watch, _ = await loop.connect_read_pipe(lambda: _EofWatch(stop), sys.stdin.buffer)
+        except ValueError:  # a regular file: it has no "end" to wait for
+            raise MissionError("--stop-on-stdin-eof", "stdin must be a pipe, socket or terminal") from None
 
     def announce(event: CrashEvent) -> None:
         n, e, d = event.position_ned_m
@@ -194,6 +221,8 @@ async def _serve(config: Any, quiet: bool, log_path: Path | None, log_rate_hz: f
     if not quiet:
         crashes = len(sim.events)
         print(f"sitl-sim: stopped after {sim.time_s:.1f} s sim time, {crashes} crash(es)", flush=True)
+    if stop_on_stdin_eof:
+        watch.close()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -203,7 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = config_from_args(args)
         if not (args.log_rate > 0):
             raise MissionError("--log-rate", f"must be > 0, got {args.log_rate}")
-        asyncio.run(_serve(config, args.quiet, args.log, args.log_rate))
+        asyncio.run(_serve(config, args.quiet, args.log, args.log_rate, args.stop_on_stdin_eof))
     except UserError as err:
         print(f"sitl-sim: error: {err}", file=sys.stderr)
         return 2

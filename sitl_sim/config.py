@@ -37,6 +37,10 @@ __all__ = [
 Flavour = Literal["px4", "ardupilot"]
 FLAVOURS: tuple[str, ...] = ("px4", "ardupilot")
 FAILSAFE_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
+# Ground-station loss actions: PX4 NAV_DLL_ACT (0 disabled, 1 hold, 2 rtl, 3 land) and
+# ArduPilot FS_GCS_ENABLE (0 disabled, 1 rtl, 5 land).
+PX4_GCS_LOSS_ACTIONS: tuple[str, ...] = ("disabled", "hold", "rtl", "land")
+ARDUPILOT_GCS_LOSS_ACTIONS: tuple[str, ...] = ("disabled", "rtl", "land")
 FAULT_KINDS: tuple[str, ...] = ("link", "gps_noise", "link_silent", "motor_failure")
 
 # The PX4 SITL default (Zurich); ArduPilot's CMAC would do as well.
@@ -86,12 +90,27 @@ class PortsConfig:
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    """Autopilot parameters that matter for failsafes and automatic phases."""
+    """Autopilot parameters that matter for failsafes and automatic phases.
+
+    The defaults are a vehicle prepared for swarmctl (docs/sitl.md lists where they
+    differ from the autopilots' own defaults): a dead ground station makes it land.
+    """
 
     px4_offboard_loss_s: float = 1.0  # COM_OF_LOSS_T
-    px4_offboard_loss_action: str = "hold"  # COM_OBL_RC_ACT
+    px4_offboard_loss_action: str = "land"  # COM_OBL_RC_ACT (PX4's own default: 0 Position)
     px4_offboard_stream_s: float = 1.0  # setpoints needed before OFFBOARD is accepted
+    # PX4 data link loss: no MAV_TYPE_GCS heartbeat for COM_DL_LOSS_T (an int32, seconds)
+    # -> NAV_DLL_ACT, after COM_FAIL_ACT_T in Hold; COM_DLL_EXCEPT lists exempt modes.
+    px4_dl_loss_s: int = 10  # COM_DL_LOSS_T
+    px4_dl_loss_action: str = "rtl"  # NAV_DLL_ACT (PX4's default 0 disabled; its SITL airframes 2)
+    px4_fail_act_s: float = 5.0  # COM_FAIL_ACT_T
+    px4_dll_except: int = 0  # COM_DLL_EXCEPT bitmask: 1 mission, 2 auto modes, 4 offboard
     ardupilot_guided_timeout_s: float = 3.0  # GUID_TIMEOUT
+    # ArduPilot GCS failsafe: no heartbeat from system SYSID_MYGCS for FS_GCS_TIMEOUT
+    # -> FS_GCS_ENABLE's action (in GUIDED, RTL, LAND; pilot-flown modes carry on).
+    ardupilot_gcs_failsafe: str = "land"  # FS_GCS_ENABLE (ArduPilot's default 0 disabled)
+    ardupilot_gcs_timeout_s: float = 2.0  # FS_GCS_TIMEOUT (ArduPilot's default 5)
+    ardupilot_gcs_system_id: int = 255  # SYSID_MYGCS
     disarm_preflight_s: float = 10.0  # COM_DISARM_PRFLT
     takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT, used when NAV_TAKEOFF gives none
     rtl_alt_m: float = 10.0  # above home
@@ -154,6 +173,7 @@ class SimConfig:
             raise MissionError("failsafe.px4_offboard_loss_action", f"expected one of {FAILSAFE_ACTIONS}")
         if self.failsafe.geofence_action not in FAILSAFE_ACTIONS:
             raise MissionError("failsafe.geofence_action", f"expected one of {FAILSAFE_ACTIONS}")
+        _check_gcs_loss(self.failsafe)
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise MissionError("signing_key", "must be 32 bytes")
         n_ports = len(self.vehicles)
@@ -183,6 +203,26 @@ class SimConfig:
 def _positive(value: float, name: str) -> None:
     if not (math.isfinite(value) and value > 0):
         raise MissionError(name, f"must be a finite number > 0, got {value!r}")
+
+
+def _check_gcs_loss(fs: FailsafeConfig) -> None:
+    if fs.px4_dl_loss_action not in PX4_GCS_LOSS_ACTIONS:
+        raise MissionError("failsafe.px4_dl_loss_action", f"expected one of {PX4_GCS_LOSS_ACTIONS}")
+    if fs.ardupilot_gcs_failsafe not in ARDUPILOT_GCS_LOSS_ACTIONS:
+        raise MissionError("failsafe.ardupilot_gcs_failsafe", f"expected one of {ARDUPILOT_GCS_LOSS_ACTIONS}")
+    if not 1 <= fs.px4_dl_loss_s <= 3600:
+        raise MissionError("failsafe.px4_dl_loss_s", f"must be 1..3600, got {fs.px4_dl_loss_s!r}")
+    if not 0 <= fs.px4_dll_except <= 31:
+        raise MissionError("failsafe.px4_dll_except", f"must be a bitmask 0..31, got {fs.px4_dll_except!r}")
+    if not 1 <= fs.ardupilot_gcs_system_id <= 255:
+        raise MissionError(
+            "failsafe.ardupilot_gcs_system_id", f"must be 1..255, got {fs.ardupilot_gcs_system_id!r}"
+        )
+    if not (math.isfinite(fs.px4_fail_act_s) and fs.px4_fail_act_s >= 0):
+        raise MissionError(
+            "failsafe.px4_fail_act_s", f"must be a finite number >= 0, got {fs.px4_fail_act_s!r}"
+        )
+    _positive(fs.ardupilot_gcs_timeout_s, "failsafe.ardupilot_gcs_timeout_s")
 
 
 # ------------------------------------------------------------------ layouts
@@ -337,8 +377,21 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
                 "px4_offboard_loss_action", FAILSAFE_ACTIONS, d.px4_offboard_loss_action
             ),
             px4_offboard_stream_s=fr.number("px4_offboard_stream_s", d.px4_offboard_stream_s, minimum=0.0),
+            px4_dl_loss_s=fr.integer("px4_dl_loss_s", d.px4_dl_loss_s, minimum=1, maximum=3600),
+            px4_dl_loss_action=fr.choice("px4_dl_loss_action", PX4_GCS_LOSS_ACTIONS, d.px4_dl_loss_action),
+            px4_fail_act_s=fr.number("px4_fail_act_s", d.px4_fail_act_s, minimum=0.0),
+            px4_dll_except=fr.integer("px4_dll_except", d.px4_dll_except, minimum=0, maximum=31),
             ardupilot_guided_timeout_s=fr.number(
                 "ardupilot_guided_timeout_s", d.ardupilot_guided_timeout_s, minimum=0.0
+            ),
+            ardupilot_gcs_failsafe=fr.choice(
+                "ardupilot_gcs_failsafe", ARDUPILOT_GCS_LOSS_ACTIONS, d.ardupilot_gcs_failsafe
+            ),
+            ardupilot_gcs_timeout_s=fr.number(
+                "ardupilot_gcs_timeout_s", d.ardupilot_gcs_timeout_s, minimum=0.0, exclusive_minimum=True
+            ),
+            ardupilot_gcs_system_id=fr.integer(
+                "ardupilot_gcs_system_id", d.ardupilot_gcs_system_id, minimum=1, maximum=255
             ),
             disarm_preflight_s=fr.number("disarm_preflight_s", d.disarm_preflight_s, minimum=0.0),
             takeoff_alt_m=fr.number("takeoff_alt_m", d.takeoff_alt_m, minimum=0.1),

@@ -2,7 +2,8 @@
 
 Owns mode numbers (custom_mode encoding), the mode a vehicle boots in, which mode
 follows external setpoints (PX4 OFFBOARD, ArduPilot GUIDED), setpoint timeouts,
-and NAV_TAKEOFF altitude semantics. The state machine in ``autopilot.py`` asks the
+the ground-station-loss failsafe (PX4 data link loss, ArduPilot GCS failsafe) and
+NAV_TAKEOFF altitude semantics. The state machine in ``autopilot.py`` asks the
 profile and never tests the flavour name itself.
 """
 
@@ -59,9 +60,27 @@ class Profile:
     takeoff_in_air_result: int  # ... and while already flying
     flight_sw_version: int  # AUTOPILOT_VERSION.flight_sw_version (major.minor.patch.type)
     param_bytewise: bool  # integer parameters as raw bits (PX4) or cast to float (ArduPilot)
+    # Ground-station loss (PX4 data link loss, ArduPilot GCS failsafe). Which heartbeats
+    # count: None = any MAV_TYPE_GCS heartbeat (PX4), else only this system id's (ArduPilot
+    # SYSID_MYGCS). Lost after gcs_loss_s without one, if one was ever heard.
+    gcs_system_id: int | None
+    gcs_loss_s: float
+    gcs_loss_action: Behaviour | None  # None: the failsafe is disabled
+    gcs_loss_delay_s: float  # PX4 COM_FAIL_ACT_T: Hold this long before a Return or Land
+    # PX4 re-checks the failsafe every cycle while the link is lost; ArduPilot acts once.
+    gcs_loss_level_triggered: bool
+    gcs_loss_disarms_on_ground: bool  # ArduPilot: armed and landed -> disarm
 
     def mode_of(self, behaviour: Behaviour) -> int:
         return self.behaviour_mode[behaviour]
+
+    def gcs_loss_response(self, behaviour: Behaviour, after_setpoint_loss: bool) -> Behaviour | None:
+        """What the ground-station-loss failsafe switches to now, or None to carry on.
+
+        ``after_setpoint_loss``: the vehicle is in ``behaviour`` because the setpoint-loss
+        failsafe took it out of OFFBOARD (PX4 still counts OFFBOARD as the mode the user meant).
+        """
+        raise NotImplementedError
 
     def mode_name(self, custom_mode: int) -> str:
         return self.mode_names.get(custom_mode, f"0x{custom_mode:08x}")
@@ -75,8 +94,30 @@ class Profile:
         raise NotImplementedError
 
 
+# FailsafeBase::Action order (PX4 framework.h): the most severe active action wins.
+_PX4_SEVERITY = {Behaviour.HOLD: 1, Behaviour.RTL: 2, Behaviour.LAND: 3}
+# COM_DLL_EXCEPT bits (Failsafe::isFailsafeIgnored): 2 = auto modes, 4 = offboard.
+_PX4_DLL_EXCEPT_BIT = {Behaviour.HOLD: 2, Behaviour.TAKEOFF: 2, Behaviour.RTL: 2, Behaviour.SETPOINT: 4}
+
+
 @dataclass(frozen=True)
 class Px4Profile(Profile):
+    gcs_loss_except: int = 0  # COM_DLL_EXCEPT
+
+    def gcs_loss_response(self, behaviour: Behaviour, after_setpoint_loss: bool) -> Behaviour | None:
+        # Failsafe::checkStateAndMode (src/modules/commander/failsafe/failsafe.cpp): the data
+        # link loss is ignored when the intended mode is AUTO.LAND or excepted by COM_DLL_EXCEPT;
+        # the offboard-loss fallback keeps OFFBOARD as the intended mode.
+        action = self.gcs_loss_action
+        intended = Behaviour.SETPOINT if after_setpoint_loss else behaviour
+        if action is None or intended is Behaviour.LAND:
+            return None
+        if self.gcs_loss_except & _PX4_DLL_EXCEPT_BIT.get(intended, 0):
+            return None
+        if after_setpoint_loss and _PX4_SEVERITY[action] <= _PX4_SEVERITY.get(behaviour, 0):
+            return None  # the offboard-loss action is at least as severe and stays
+        return None if action is behaviour else action
+
     def decode_set_mode(self, param2: float, param3: float) -> int | None:
         if not (math.isfinite(param2) and math.isfinite(param3)):
             return None
@@ -95,8 +136,22 @@ class Px4Profile(Profile):
         return param7 - home_alt_amsl_m
 
 
+# Modes whose Mode::is_autopilot() is true (ArduCopter/mode.h): GUIDED (and its takeoff),
+# RTL, LAND. In the others (STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE) the GCS failsafe
+# carries on: FS_OPTIONS' default bit 4, "continue if in pilot controlled modes".
+_ARDUPILOT_AUTOPILOT_MODES = (Behaviour.SETPOINT, Behaviour.TAKEOFF, Behaviour.RTL, Behaviour.LAND)
+
+
 @dataclass(frozen=True)
 class ArduPilotProfile(Profile):
+    def gcs_loss_response(self, behaviour: Behaviour, after_setpoint_loss: bool) -> Behaviour | None:
+        # Copter::failsafe_gcs_on_event (ArduCopter/events.cpp): FS_GCS_ENABLE's action,
+        # unless a pilot flies the mode; an unknown value falls back to RTL there.
+        action = self.gcs_loss_action
+        if action is None or behaviour not in _ARDUPILOT_AUTOPILOT_MODES:
+            return None
+        return None if action is behaviour else action
+
     def decode_set_mode(self, param2: float, param3: float) -> int | None:
         if not math.isfinite(param2) or not 0 <= param2 <= 255:
             return None
@@ -175,6 +230,7 @@ ARDUPILOT_BEHAVIOUR_MODE = {
 }
 
 _ACTIONS = {"hold": Behaviour.HOLD, "land": Behaviour.LAND, "rtl": Behaviour.RTL}
+_GCS_LOSS_ACTIONS: dict[str, Behaviour | None] = {"disabled": None, **_ACTIONS}
 
 
 def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
@@ -199,6 +255,14 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             takeoff_in_air_result=0,  # ACCEPTED
             flight_sw_version=(1 << 24) | (15 << 16) | 255,  # 1.15.0 release
             param_bytewise=True,
+            gcs_system_id=None,
+            gcs_loss_s=float(failsafe.px4_dl_loss_s),
+            gcs_loss_action=_GCS_LOSS_ACTIONS[failsafe.px4_dl_loss_action],
+            # FailsafeBase::checkFailsafe: the delay applies when COM_FAIL_ACT_T > 0.1 s.
+            gcs_loss_delay_s=failsafe.px4_fail_act_s if failsafe.px4_fail_act_s > 0.1 else 0.0,
+            gcs_loss_level_triggered=True,
+            gcs_loss_disarms_on_ground=False,
+            gcs_loss_except=failsafe.px4_dll_except,
         )
     if flavour == "ardupilot":
         return ArduPilotProfile(
@@ -221,5 +285,11 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             takeoff_in_air_result=2,  # DENIED
             flight_sw_version=(4 << 24) | (5 << 16) | 255,  # 4.5.0 release
             param_bytewise=False,
+            gcs_system_id=failsafe.ardupilot_gcs_system_id,
+            gcs_loss_s=failsafe.ardupilot_gcs_timeout_s,
+            gcs_loss_action=_GCS_LOSS_ACTIONS[failsafe.ardupilot_gcs_failsafe],
+            gcs_loss_delay_s=0.0,
+            gcs_loss_level_triggered=False,
+            gcs_loss_disarms_on_ground=True,
         )
     raise ValueError(f"unknown flavour {flavour!r}")

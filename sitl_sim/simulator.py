@@ -357,6 +357,14 @@ class Simulator:
             if link in self.vehicle_links:
                 link.silent = True
 
+    def resume_link(self, system_id: int) -> None:
+        """The silenced vehicle's link comes back (a radio back in range)."""
+        ap = self.by_system_id[system_id]
+        ap.link_silent = False
+        for link in self._links_of[ap.index]:
+            if link in self.vehicle_links:
+                link.silent = False
+
     def fail_motors(self, system_id: int) -> None:
         self.by_system_id[system_id].fail_motors()
 

@@ -5,15 +5,27 @@ frame. Ports follow the SITL's rule (vehicle i sends to base_port + i), so the
 mission's vehicles must listen (udpin) either on consecutive ports in vehicle
 order, or all on one shared port. swarmctl never imports sitl_sim: it writes a
 YAML config and runs ``python -m sitl_sim`` (see docs/sitl.md).
+
+The SITL always ends with the controller. It runs in its own session (a terminal
+Ctrl-C reaches only the controller, which lands the vehicles first); leaving
+``async with SitlProcess(...)`` by any way (return, exception, cancellation) stops
+its whole process group: SIGINT, then SIGTERM, then SIGKILL, each with a bounded
+wait. Should the controller die without that (SIGKILL, a crash), the SITL goes
+too: on Linux the kernel sends it SIGTERM (``PR_SET_PDEATHSIG``), and everywhere
+it stops when its stdin, a pipe only the controller holds, reaches end of file
+(``sitl_sim --stop-on-stdin-eof``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import logging
+import os
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +33,9 @@ import numpy as np
 import yaml
 
 from swarmctl.errors import MissionError
-from swarmctl.link.url import UrlError, parse_url
 from swarmctl.mission import Mission
 from swarmctl.obstacles import Circle, PointSet, Shape
+from swarmctl.urls import UrlError, parse_url
 
 __all__ = ["SitlProcess", "shape_spec", "sitl_config"]
 
@@ -111,6 +123,11 @@ def sitl_config(mission: Mission, work_dir: Path | None = None) -> dict[str, Any
         key_path.write_text(next(iter(keys)).hex(), encoding="ascii")  # type: ignore[union-attr]
         cfg["signing_key_file"] = str(key_path)
     options = dict(spec.options)
+    # ArduPilot's GCS failsafe watches only SYSID_MYGCS's heartbeat: make that this
+    # controller (the mission's sitl.options.failsafe may still say otherwise).
+    failsafe = {"ardupilot_gcs_system_id": mission.ground_station.system_id}
+    failsafe.update(options.pop("failsafe", {}) or {})
+    cfg["failsafe"] = failsafe
     ports = _ports(mission)
     ports.update(options.pop("ports", {}) or {})
     cfg["ports"] = ports
@@ -118,13 +135,48 @@ def sitl_config(mission: Mission, work_dir: Path | None = None) -> dict[str, Any
     return cfg
 
 
-class SitlProcess:
-    """``python -m sitl_sim CONFIG`` as a child process: ``async with SitlProcess(cfg, dir):``."""
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
-    def __init__(self, config: dict[str, Any], work_dir: Path, *, ready_timeout_s: float = 20.0) -> None:
+
+def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` asking Linux to send ``sig`` to the child when this process dies.
+
+    None where ``prctl`` is not available (not Linux). The kernel signals when the
+    *thread* that forked exits: asyncio forks from its event loop's thread, which
+    outlives the child's ``async with``. A parent gone before the ``prctl`` (between
+    fork and exec) is caught by comparing the parent pid.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the child
+    except (OSError, AttributeError):
+        return None
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    parent = os.getpid()
+
+    def preexec() -> None:  # in the child, between fork and exec: no allocation, no locks
+        prctl(_PR_SET_PDEATHSIG, sig, 0, 0, 0)
+        if os.getppid() != parent:
+            os.kill(os.getpid(), sig)
+
+    return preexec
+
+
+class SitlProcess:
+    """``python -m sitl_sim CONFIG`` as a child process: ``async with SitlProcess(cfg, dir):``.
+
+    Leaving the block stops the SITL's process group whatever the reason (see the
+    module docstring); ``stop_waits_s`` bounds the wait after SIGINT, SIGTERM and SIGKILL.
+    """
+
+    def __init__(self, config: dict[str, Any], work_dir: Path, *, ready_timeout_s: float = 20.0,
+                 stop_waits_s: tuple[float, float, float] = (5.0, 3.0, 2.0)) -> None:
         self.config = config
         self.path = work_dir / "sitl.yaml"
         self.ready_timeout_s = ready_timeout_s
+        self.stop_waits_s = stop_waits_s
         self.proc: asyncio.subprocess.Process | None = None
         self.output: list[str] = []
         self._reader: asyncio.Task[None] | None = None
@@ -133,10 +185,13 @@ class SitlProcess:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.path.write_text(yaml.safe_dump(self.config, sort_keys=False), encoding="utf-8")
         self.proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "sitl_sim", str(self.path),
+            sys.executable, "-m", "sitl_sim", str(self.path), "--stop-on-stdin-eof",
+            # stdin: a pipe nobody writes; its end of file tells the SITL we are gone
+            stdin=asyncio.subprocess.PIPE,
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
             # Own session: a terminal Ctrl-C must not kill the vehicles before they land.
             start_new_session=True,
+            preexec_fn=die_with_parent(),
         )  # fmt: skip
         ready = asyncio.get_running_loop().create_future()
         self._reader = asyncio.create_task(self._read(ready))
@@ -146,7 +201,7 @@ class SitlProcess:
         except TimeoutError:
             await self.stop()
             raise MissionError("sitl", f"the SITL did not start: {' | '.join(self.output[-3:])}") from None
-        except MissionError:
+        except BaseException:  # MissionError (it exited), cancellation
             await self.stop()
             raise
         return self
@@ -171,16 +226,47 @@ class SitlProcess:
         await self.stop()
 
     async def stop(self) -> None:
+        """Stop the SITL's process group: SIGINT, SIGTERM, SIGKILL, each waited for a while.
+
+        Cancelled while waiting (a second Ctrl-C), it kills the group before it re-raises.
+        """
         proc = self.proc
-        if proc is None or proc.returncode is not None:
+        if proc is None:
             return
-        proc.send_signal(signal.SIGINT)
         try:
-            async with asyncio.timeout(5.0):
-                await proc.wait()
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
+            # it may have ended by itself long ago: then its pid (the group id) may be anyone's
+            if proc.returncode is None:
+                try:
+                    await self._signal_and_wait(proc)
+                finally:
+                    # what is left of its group; cancelled, the SITL itself too
+                    self._signal_group(signal.SIGKILL)
+        finally:
+            if proc.stdin is not None:
+                proc.stdin.close()
         if self._reader is not None:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await asyncio.wait_for(self._reader, 1.0)
+
+    async def _signal_and_wait(self, proc: asyncio.subprocess.Process) -> None:
+        sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+        for sig, wait_s in zip(sigs, self.stop_waits_s, strict=True):
+            self._signal_group(sig)
+            try:
+                async with asyncio.timeout(wait_s):
+                    # not proc.wait(), which also waits for its pipes: a member of its group
+                    # may hold them, and is killed next anyway
+                    while proc.returncode is None:  # noqa: ASYNC110 - no event for the exit alone
+                        await asyncio.sleep(0.02)
+                return
+            except TimeoutError:
+                log.warning("sitl (pid %d) still running %.0f s after %s", proc.pid, wait_s,
+                            sig.name)
+        log.error("sitl (pid %d) survived SIGKILL; giving up on it", proc.pid)
+
+    def _signal_group(self, sig: int) -> None:
+        if self.proc is None:
+            return
+        # start_new_session: the SITL leads its own process group, id = its pid
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, sig)

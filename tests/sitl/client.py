@@ -28,9 +28,15 @@ class _Proto(asyncio.DatagramProtocol):
             msgs = self.client.parser.parse_buffer(data) or []
         except Exception:
             msgs = []
+        answer = False
         for m in msgs:
             if m.get_type() != "BAD_DATA":
                 self.client.messages.append(m)
+                answer = answer or m.get_type() == "HEARTBEAT"
+        if answer and self.client.auto_heartbeat:
+            # A ground station's 1 Hz heartbeat, in sim time: one back for each datagram of
+            # vehicle heartbeats, so the vehicles' ground-station-loss failsafes stay quiet.
+            self.client.heartbeat_to(addr)
 
 
 class MavClient:
@@ -48,6 +54,9 @@ class MavClient:
         self.transport: asyncio.DatagramTransport | None = None
         self.port = 0
         self.remote: tuple[str, int] | None = None
+        # Answer vehicle heartbeats with ours (the make_sim fixture's client does);
+        # tests of the ground-station-loss failsafes turn it off to play a dead GCS.
+        self.auto_heartbeat = False
 
     async def open(self, remote_port: int | None = None) -> MavClient:
         loop = asyncio.get_running_loop()
@@ -76,6 +85,10 @@ class MavClient:
 
     def heartbeat(self, port: int | None = None) -> None:
         self.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), port)
+
+    def heartbeat_to(self, addr: Any) -> None:
+        if self.transport is not None:
+            self.transport.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(self.out), addr)
 
     def of_type(self, name: str, system_id: int | None = None) -> list[Any]:
         return [

@@ -34,6 +34,7 @@ async def make_sim() -> AsyncIterator[Factory]:
         cfg: SimConfig | None = None, *, signing_key: bytes | None = None, shared: bool = False, **kwargs: Any
     ) -> tuple[Simulator, MavClient]:
         client = await MavClient(signing_key=signing_key).open()
+        client.auto_heartbeat = True
         cfg = cfg or config(**kwargs)
         if shared:
             cfg = replace(cfg, ports=PortsConfig(base_port=0, shared_port=client.port))

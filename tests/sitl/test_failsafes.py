@@ -25,28 +25,28 @@ async def _offboard(sim, client) -> None:
     assert sim.truth(1).velocity_ned_m_s[0] > 1.8
 
 
-async def test_px4_offboard_loss_holds_after_one_second(make_sim: Factory) -> None:
+async def test_px4_offboard_loss_lands_after_one_second_by_default(make_sim: Factory) -> None:
     sim, client = await make_sim(flavour="px4")
     await _offboard(sim, client)
     await sim.advance(0.8)
     assert sim.truth(1).custom_mode == PX4_OFFBOARD  # not yet
     await sim.advance(0.4)
-    assert sim.truth(1).custom_mode == PX4_HOLD
-    await sim.advance(3.0)
-    speed = np.linalg.norm(sim.truth(1).velocity_ned_m_s)
-    assert speed < 0.2 and sim.truth(1).armed
+    assert sim.truth(1).custom_mode == PX4_LAND
+    assert await sim.wait_until(lambda: not sim.truth(1).armed, 30.0)
+    assert sim.truth(1).position_ned_m[2] == 0.0
     texts = [m.text for m in client.of_type("STATUSTEXT", 1)]
     assert any("offboard" in t.lower() for t in texts)
 
 
 async def test_px4_offboard_loss_action_is_configurable(make_sim: Factory) -> None:
-    cfg = config(flavour="px4", failsafe=FailsafeConfig(px4_offboard_loss_action="land"))
+    cfg = config(flavour="px4", failsafe=FailsafeConfig(px4_offboard_loss_action="hold"))
     sim, client = await make_sim(cfg)
     await _offboard(sim, client)
     await sim.advance(1.2)
-    assert sim.truth(1).custom_mode == PX4_LAND
-    assert await sim.wait_until(lambda: not sim.truth(1).armed, 30.0)
-    assert sim.truth(1).position_ned_m[2] == 0.0
+    assert sim.truth(1).custom_mode == PX4_HOLD
+    await sim.advance(3.0)
+    speed = np.linalg.norm(sim.truth(1).velocity_ned_m_s)
+    assert speed < 0.2 and sim.truth(1).armed
 
 
 async def test_ardupilot_guided_velocity_times_out_after_three_seconds(make_sim: Factory) -> None:
