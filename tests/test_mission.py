@@ -286,7 +286,7 @@ DELETE = object()
         ("vehicles[0].url", "http://x:1", "vehicles[0].url", "expected udpin://"),
         ("vehicles[0].url", "udpin://127.0.0.1", "vehicles[0].url", "HOST:PORT"),
         ("vehicles[0].url", "udpin://127.0.0.1:70000", "vehicles[0].url", "1..65535"),
-        ("vehicles[0].url", "udpout://:14550", "vehicles[0].url", "needs a host"),
+        ("vehicles[0].url", "udpout://:14550", "vehicles[0].url", "destination host"),
         # obstacles (parsed by swarmctl.obstacles, source added)
         ("obstacles", [{"type": "blob"}], "obstacles[0].type", "expected one of"),
         ("obstacles", [{"type": "circle", "center": [0, 0], "radius": -1}],

@@ -238,6 +238,10 @@ def _failsafe(sec: Section | None) -> FailsafeSpec:
                                              d.abort_on_vehicle_failure),
         min_separation_m=sec.number("min_separation_m", d.min_separation_m, minimum=0.0),
         min_vehicles=sec.integer("min_vehicles", d.min_vehicles, minimum=0),
+        require_autopilot_failsafes=sec.boolean("require_autopilot_failsafes",
+                                                d.require_autopilot_failsafes),
+        autopilot_failsafe_max_s=sec.number("autopilot_failsafe_max_s", d.autopilot_failsafe_max_s,
+                                            minimum=0.0, exclusive_minimum=True, maximum=600.0),
     )
     sec.finish()
     return spec
@@ -324,6 +328,7 @@ def _ground_station(sec: Section | None) -> GroundStationSpec:
     spec = GroundStationSpec(
         system_id=sec.integer("system_id", d.system_id, minimum=1, maximum=255),
         component_id=sec.integer("component_id", d.component_id, minimum=1, maximum=255),
+        heartbeat_hz=sec.number("heartbeat_hz", d.heartbeat_hz, minimum=1.0, maximum=50.0),
     )
     sec.finish()
     return spec

@@ -125,6 +125,11 @@ class FailsafeSpec:
     abort_on_vehicle_failure: bool = False  # one vehicle failing a phase ends the whole flight
     min_separation_m: float = 1.0         # pairs closer than this are reported as conflicts
     min_vehicles: int = 1                 # fewer vehicles than this left flying: end the flight
+    # Preflight reads the autopilot's own failsafe parameters (PX4 COM_OBL_RC_ACT...,
+    # ArduPilot FS_GCS_ENABLE...): a dead ground station must make a vehicle in
+    # OFFBOARD/GUIDED start a land or return within autopilot_failsafe_max_s.
+    require_autopilot_failsafes: bool = True   # False: such a vehicle flies, with a warning
+    autopilot_failsafe_max_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,10 @@ class PhasesSpec:
 class GroundStationSpec:
     system_id: int = 255
     component_id: int = 190               # MAV_COMP_ID_MISSIONPLANNER, as GCS software uses
+    # ArduPilot's GCS failsafe counts only heartbeats (FS_GCS_TIMEOUT, 2 s at the least): at 1 Hz,
+    # two lost in a row on a lossy radio would land the swarm. 10 Hz makes a 2 s gap at 50 % loss
+    # a one-in-a-million event per heartbeat.
+    heartbeat_hz: float = 10.0
 
 
 @dataclass(frozen=True)
