@@ -1,12 +1,17 @@
-"""The control loop: telemetry in the shared swarm frame -> flocking law -> velocity setpoints.
+"""The control loop: telemetry in the shared swarm frame -> flocking law -> velocity setpoints + events.
 
 Owns, per tick at the mission rate (absolute deadlines, so no drift): the shared
 frame (GLOBAL_POSITION_INT -> NED about the mission origin, so differing EKF
 origins do not matter), the obstacle set (known shapes + OBSTACLE_DISTANCE
-returns + the last positions of stale vehicles), the horizontal flocking law,
-the vertical altitude hold, geofence clamping, waypoint progress and the tick
-timing figures. Mode commands it needs (hold a stale vehicle, act on a fence
-breach) are handed to ``on_failsafe`` so the flight layer issues them.
+returns + every airborne vehicle outside the flock), the horizontal flocking
+law, the vertical altitude hold, geofence clamping, waypoint progress and the
+tick timing figures.
+
+It is a detector: it never changes a vehicle's state. It reads each vehicle's
+state (``FlockVehicle.fsm``, owned by the flight supervisor) to know whom to
+stream to and who flocks, and reports what it sees as edge-triggered events
+(telemetry stale / recovered, heartbeat lost / recovered, disarmed, fence and
+separation breaches) through ``emit``; the supervisor decides what they mean.
 """
 
 from __future__ import annotations
@@ -16,7 +21,6 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,20 +33,19 @@ from swarmctl.link.network import Network
 from swarmctl.link.vehicle import VehicleState
 from swarmctl.mission import Mission, VehicleSpec
 from swarmctl.obstacles import Polygon
+from swarmctl.vehicle_fsm import AIRBORNE, MONITORED, TERMINAL, Event, EventKind, State, VehicleFsm
 
 __all__ = [
     "ControlLoop",
     "FlockVehicle",
     "TickRecord",
     "TickTiming",
-    "local_from_shared",
     "shared_positions",
 ]
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-Status = Literal["waiting", "streaming", "flocking", "stale", "fenced", "failed", "done"]
 
 # Look this far ahead when clamping velocity at the geofence.
 _FENCE_LOOKAHEAD_S = 1.0
@@ -51,25 +54,46 @@ _SENSED_MAX_AGE_S = 1.0
 
 
 @dataclass
+class _Seen:
+    """The detector's edge memory for one vehicle (what it last reported)."""
+
+    stale: bool = False
+    fresh_since: float | None = None  # controller time telemetry became fresh again
+    lost: bool = False
+    armed: bool = False
+    fenced: bool = False
+    close: bool = False
+
+
+@dataclass
 class FlockVehicle:
-    """The controller's view of one mission vehicle."""
+    """The controller's view of one mission vehicle; ``fsm`` is written by the supervisor only."""
 
     spec: VehicleSpec
     profile: AutopilotProfile
     state: VehicleState
-    status: Status = "waiting"
-    phase: str = "connect"
+    fsm: VehicleFsm = field(default_factory=VehicleFsm)
+    phase: str = "connect"  # the phase (or stop command) last run, for results
     altitude_m: float = 10.0  # target, above the mission origin
     last_position_ned_m: FloatArray | None = None
     neighbour_count: int = 0
     arrived: bool = False
-    lost: bool = False
+    lost: bool = False  # lost at some point of the flight
+    rejoined: int = 0
     setpoints_sent: int = 0
-    reason: str = ""
+    seen: _Seen = field(default_factory=_Seen)
+
+    @property
+    def status(self) -> State:
+        return self.fsm.state
 
     @property
     def streaming(self) -> bool:
-        return self.status in ("streaming", "flocking")
+        return self.fsm.streaming
+
+    @property
+    def reason(self) -> str:
+        return self.fsm.reason
 
 
 def shared_positions(
@@ -89,26 +113,6 @@ def shared_positions(
             vel[i] = gp.velocity_ned_m_s
             have[i] = True
     return ned_from_geodetic(lat, lon, alt, origin), vel, have
-
-
-def local_from_shared(state: VehicleState, shared_ned_m: FloatArray, origin: GeoPoint) -> FloatArray:
-    """A shared-frame NED point in the vehicle's OWN local frame (about its EKF origin).
-
-    The EKF origin's place in the shared frame is the vehicle's shared position minus
-    its LOCAL_POSITION_NED (both NED, rotation-free at swarm scale); GPS_GLOBAL_ORIGIN
-    is used instead when the vehicle sent it.
-    """
-    if state.ekf_origin is not None:
-        lat, lon, alt = state.ekf_origin
-        offset = ned_from_geodetic(lat, lon, alt, origin)
-    else:
-        gp = state.global_position
-        if gp is None or state.local_position_ned_m is None:
-            raise ValueError(f"vehicle {state.system_id}: no position to relate the frames")
-        here = ned_from_geodetic(gp.lat_deg, gp.lon_deg, gp.alt_amsl_m, origin)
-        offset = here - np.asarray(state.local_position_ned_m)
-    out: FloatArray = np.asarray(shared_ned_m, dtype=np.float64) - offset
-    return out
 
 
 @dataclass
@@ -150,7 +154,7 @@ class TickRecord:
     waypoint_index: int
 
 
-FailsafeHandler = Callable[[FlockVehicle, str, str], None]  # vehicle, action, reason
+EventSink = Callable[[FlockVehicle, Event], None]
 
 
 class ControlLoop:
@@ -163,14 +167,16 @@ class ControlLoop:
         vehicles: Sequence[FlockVehicle],
         clock: Clock,
         *,
-        on_failsafe: FailsafeHandler | None = None,
+        emit: EventSink | None = None,
     ) -> None:
         self.mission = mission
         self.network = network
         self.vehicles = list(vehicles)
         self.clock = clock
-        self.on_failsafe = on_failsafe
+        self.emit: EventSink = emit or (lambda _fv, _ev: None)
         self.period_s = 1.0 / mission.control_rate_hz
+        self.ticks = 0
+        self.last_tick_s: float | None = None  # controller time of the last completed tick
         self.flocking = False
         self.waypoint_index = 0
         self.done = False
@@ -217,45 +223,35 @@ class ControlLoop:
             t0 = time.perf_counter()
             self.tick(now)
             self.timing.compute_s.append(time.perf_counter() - t0)  # wall (CPU) seconds
+            self.ticks += 1
+            self.last_tick_s = now
             k += 1
 
     # ------------------------------------------------------------ one tick
 
     def tick(self, now: float) -> TickRecord:
-        fs = self.mission.failsafe
         states = [fv.state for fv in self.vehicles]
         pos, vel, have = shared_positions(states, self.mission.origin)
         n = len(self.vehicles)
-        stale_points: list[FloatArray] = []
         for i, fv in enumerate(self.vehicles):
             if have[i]:
                 fv.last_position_ned_m = pos[i]
-            if (
-                not fv.lost
-                and fv.state.last_heartbeat is not None
-                and fv.state.heartbeat_age_s(now) > fs.lost_after_s
-            ):
-                fv.lost = True
-                self.network.report(f"{fv.spec.id}: lost (no heartbeat for {fs.lost_after_s:g} s)")
-            age = fv.state.position_age_s(now)
-            if fv.status == "flocking" and have[i] and not fv.state.armed and age < fs.stale_after_s:
-                fv.status = "failed"
-                fv.reason = "disarmed in flight (crash or autopilot failsafe)"
-                self.network.report(f"{fv.spec.id}: {fv.reason}")
-            if fv.status == "flocking" and (age > fs.stale_after_s or not have[i]):
-                fv.status = "stale"
-                fv.reason = f"telemetry {age:.1f} s old"
-                self._failsafe(fv, fs.stale_action, fv.reason)
-            if fv.status == "stale" and fv.last_position_ned_m is not None:
-                stale_points.append(fv.last_position_ned_m[:2])
-        active = np.array([fv.status == "flocking" for fv in self.vehicles], dtype=bool)
+            self._detect(fv, now, bool(have[i]))
+        # Every airborne vehicle outside the flock is an obstacle to it, where last seen.
+        outside = [
+            fv.last_position_ned_m[:2]
+            for fv in self.vehicles
+            if fv.status in AIRBORNE and fv.status is not State.FLOCKING
+            and fv.last_position_ned_m is not None and fv.state.armed
+        ]  # fmt: skip
+        active = np.array([fv.status is State.FLOCKING for fv in self.vehicles], dtype=bool)
         streaming = np.array([fv.streaming for fv in self.vehicles], dtype=bool)
 
         command = np.zeros((n, 3))
         out: FlockOutput | None = None
         target = self._target()
         if self.flocking and active.any():
-            obstacles = self._obstacles(pos, active, now, stale_points)
+            obstacles = self._obstacles(pos, active, now, outside)
             out = compute(
                 pos[:, :2], vel[:, :2], obstacles, target,
                 self.mission.flocking.params, self.mission.flocking.scheme, active,
@@ -278,6 +274,7 @@ class ControlLoop:
         if self.flocking and active.any():
             self._progress(pos, active)
             self._metrics(pos, active)
+        self._separation(pos, active)
         record = TickRecord(now, pos, vel, command, active, out, target, self.waypoint_index)
         self.last_record = record
         for hook in self.tick_hooks:
@@ -286,11 +283,69 @@ class ControlLoop:
 
     # ------------------------------------------------------------ parts
 
-    def _failsafe(self, fv: FlockVehicle, action: str, reason: str) -> None:
-        log.warning("%s: %s -> %s", fv.spec.id, reason, action)
-        self.network.report(f"{fv.spec.id}: {reason}; commanded {action}")
-        if self.on_failsafe is not None:
-            self.on_failsafe(fv, action, reason)
+    def _detect(self, fv: FlockVehicle, now: float, have: bool) -> None:
+        """Edge-triggered events for one vehicle: each condition is reported once as it starts / ends."""
+        state = fv.status
+        if state is State.CONNECTING or state in TERMINAL:
+            fv.seen = _Seen(armed=fv.state.armed)
+            return
+        fs = self.mission.failsafe
+        seen = fv.seen
+        s = fv.state
+        hb_age = s.heartbeat_age_s(now)
+        # Lost = nothing heard at all: a lossy link drops heartbeats (1 Hz) long before
+        # it drops every one of the position messages (the control rate).
+        lost = s.last_heartbeat is not None and s.silence_s(now) > fs.lost_after_s
+        if lost and not seen.lost:
+            seen.lost = True
+            fv.lost = True
+            self.emit(fv, Event(EventKind.HEARTBEAT_LOST, reason=f"nothing heard for {fs.lost_after_s:g} s"))
+        elif not lost and seen.lost:
+            seen.lost = False
+            self.emit(fv, Event(EventKind.HEARTBEAT_RECOVERED, fs.stale_action, "heard again"))
+        if hb_age < fs.stale_after_s:  # a fresh heartbeat: its arming state is current
+            if seen.armed and not s.armed:
+                why = "disarmed in flight (crash or autopilot failsafe)"
+                self.emit(fv, Event(EventKind.DISARMED, reason=why))
+            seen.armed = s.armed
+        if fv.status in MONITORED:
+            age = s.position_age_s(now)
+            fresh = have and age <= fs.stale_after_s
+            if not fresh and not seen.stale:
+                seen.stale, seen.fresh_since = True, None
+                self.emit(fv, Event(EventKind.TELEMETRY_STALE, fs.stale_action, f"telemetry {age:.1f} s old"))
+            elif fresh and seen.stale:
+                # Back only when fresh for as long as it took to call it stale: no flapping.
+                if seen.fresh_since is None:
+                    seen.fresh_since = now
+                elif now - seen.fresh_since >= fs.stale_after_s and self.flocking:
+                    seen.stale, seen.fresh_since = False, None
+                    self.emit(fv, Event(EventKind.TELEMETRY_RECOVERED, reason="telemetry fresh again"))
+            elif not fresh:
+                seen.fresh_since = None
+        else:
+            seen.stale, seen.fresh_since = False, None
+
+    def _separation(self, pos: FloatArray, active: NDArray[np.bool_]) -> None:
+        limit = self.mission.failsafe.min_separation_m
+        idx = np.flatnonzero(active)
+        close = np.zeros(len(self.vehicles), dtype=bool)
+        if limit > 0.0 and idx.size >= 2:
+            p = pos[idx]
+            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1) if idx.size <= 64 else None
+            if d is not None:
+                np.fill_diagonal(d, np.inf)
+                close[idx] = d.min(axis=1) < limit
+            else:
+                from scipy.spatial import cKDTree
+
+                pairs = cKDTree(p).query_pairs(limit, output_type="ndarray")
+                close[idx[pairs.ravel()]] = True
+        for i, fv in enumerate(self.vehicles):
+            if close[i] and not fv.seen.close:
+                self.emit(fv, Event(EventKind.SEPARATION_BREACH,
+                                    reason=f"closer than {limit:g} m to another vehicle"))  # fmt: skip
+            fv.seen.close = bool(close[i])
 
     def _target(self) -> FloatArray | None:
         wps = self.mission.waypoints
@@ -342,11 +397,13 @@ class ControlLoop:
             outside = self._fence is not None and float(self._fence.distance(pos[i, :2])) > 0.0
             above = fence.ceiling_m is not None and alt > fence.ceiling_m + 1.0
             if outside or above:
-                fv.status = "fenced"
-                fv.reason = "outside the geofence" if outside else "above the fence ceiling"
                 command[i] = 0.0
-                self._failsafe(fv, fence.action, fv.reason)
+                if not fv.seen.fenced:
+                    fv.seen.fenced = True
+                    reason = "outside the geofence" if outside else "above the fence ceiling"
+                    self.emit(fv, Event(EventKind.FENCE_BREACH, fence.action, reason))
                 continue
+            fv.seen.fenced = False
             if self._fence is not None:
                 ahead = pos[i, :2] + command[i, :2] * _FENCE_LOOKAHEAD_S
                 if float(self._fence.distance(ahead)) > 0.0:

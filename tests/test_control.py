@@ -1,4 +1,4 @@
-"""Control loop units: shared frame, EKF-origin conversion, waypoints, failsafes, fence, scheduling.
+"""Control loop units: shared frame, waypoints, detected events, fence, scheduling.
 
 No sockets: vehicle states are filled in by hand and the network has no links, so
 setpoints go nowhere; what is checked is what the loop decides.
@@ -12,12 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from swarmctl.control import ControlLoop, FlockVehicle, local_from_shared, shared_positions
+from swarmctl.control import ControlLoop, FlockVehicle, shared_positions
 from swarmctl.frames import GeoPoint, geodetic_from_ned
 from swarmctl.link.autopilots import Px4Profile
 from swarmctl.link.network import Network
 from swarmctl.link.vehicle import GlobalPosition, SensedRanges, VehicleState
 from swarmctl.mission import parse_mission
+from swarmctl.vehicle_fsm import EventKind, State, VehicleFsm
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 
@@ -76,15 +77,16 @@ class _Clock:
         await asyncio.sleep(0)
 
 
-def _loop(mission, clock, positions, status="flocking", failsafes=None):
+def _loop(mission, clock, positions, state=State.FLOCKING, events=None):
+    """A loop over vehicles in ``state``; the events it reports go to ``events`` as (id, kind, action)."""
     net = Network(clock=clock)
     vehicles = []
     for spec, ned in zip(mission.vehicles, positions, strict=True):
         s = net.expect(spec.system_id)
         _place(s, ned, clock.now())
-        vehicles.append(FlockVehicle(spec, Px4Profile(), s, status=status, altitude_m=10.0))
-    handler = None if failsafes is None else (lambda fv, a, r: failsafes.append((fv.spec.id, a)))
-    loop = ControlLoop(mission, net, vehicles, clock, on_failsafe=handler)
+        vehicles.append(FlockVehicle(spec, Px4Profile(), s, fsm=VehicleFsm(state), altitude_m=10.0))
+    sink = None if events is None else (lambda fv, ev: events.append((fv.spec.id, ev.kind, ev.action)))
+    loop = ControlLoop(mission, net, vehicles, clock, emit=sink)
     loop.flocking = True
     return loop
 
@@ -96,21 +98,6 @@ def test_shared_positions_and_missing_fix():
     assert pos[0] == pytest.approx([12.0, -5.0, -10.0], abs=1e-3)
     assert vel[0] == pytest.approx([1.0, 2.0, 0.5])
     assert have.tolist() == [True, False]
-
-
-def test_position_setpoints_go_back_to_each_vehicles_own_ekf_frame():
-    s = VehicleState(1)
-    _place(s, (30.0, 40.0, -10.0), 0.0)
-    # Its EKF origin sits at (25, 45, 0) in the shared frame: local = shared - (25, 45, 0).
-    s.local_position_ned_m = (5.0, -5.0, -10.0)
-    local = local_from_shared(s, np.array([50.0, 50.0, -12.0]), ORIGIN)
-    assert local == pytest.approx([25.0, 5.0, -12.0], abs=1e-3)
-    # GPS_GLOBAL_ORIGIN, when the vehicle sends it, wins over the estimate.
-    lat, lon, alt = geodetic_from_ned(np.array([-100.0, 0.0, 0.0]), ORIGIN)
-    s.ekf_origin = (float(lat), float(lon), float(alt))
-    assert local_from_shared(s, np.zeros(3), ORIGIN) == pytest.approx([100.0, 0.0, 0.0], abs=1e-3)
-    with pytest.raises(ValueError, match="no position"):
-        local_from_shared(VehicleState(9), np.zeros(3), ORIGIN)
 
 
 def test_waypoints_advance_when_the_centre_arrives_then_done_and_arrived():
@@ -130,17 +117,22 @@ def test_waypoints_advance_when_the_centre_arrives_then_done_and_arrived():
     assert loop.min_separation_m == pytest.approx(np.hypot(1, 1), abs=1e-3)  # (39,0)-(40,-1)
 
 
-def test_stale_vehicle_is_held_excluded_and_becomes_an_obstacle():
+def test_stale_telemetry_is_reported_once_and_a_held_vehicle_becomes_an_obstacle():
     clock = _Clock()
-    failsafes: list[tuple[str, str]] = []
-    loop = _loop(_mission(), clock, [(0, 0, -10), (0, 3, -10), (3, 0, -10)], failsafes=failsafes)
+    events: list[tuple[str, EventKind, str | None]] = []
+    loop = _loop(_mission(), clock, [(0, 0, -10), (0, 3, -10), (3, 0, -10)], events=events)
     loop.tick(clock.now())
     clock.t += 2.0  # v3 stops reporting; the others keep going
     for fv, ned in zip(loop.vehicles[:2], [(0, 0, -10), (0, 3, -10)], strict=True):
         _place(fv.state, ned, clock.now())
-    rec = loop.tick(clock.now())
+    loop.tick(clock.now())
+    assert events == [("v3", EventKind.TELEMETRY_STALE, "hold")]
+    loop.tick(clock.now())
+    assert len(events) == 1  # edge-triggered: once
     v3 = loop.vehicles[2]
-    assert v3.status == "stale" and failsafes == [("v3", "hold")]
+    assert v3.status is State.FLOCKING  # the loop reports; only the supervisor changes states
+    v3.fsm.state = State.STALE  # as the supervisor would
+    rec = loop.tick(clock.now())
     assert rec.active.tolist() == [True, True, False]
     assert rec.output is not None and rec.output.neighbour_count.tolist() == [1, 1, 0]
     obstacles = loop._obstacles(rec.position_ned_m, rec.active, clock.now(), [v3.last_position_ned_m[:2]])
@@ -149,7 +141,32 @@ def test_stale_vehicle_is_held_excluded_and_becomes_an_obstacle():
     assert rec.output.vectors["avoidance"][0, 0] < 0.0
     clock.t += 2.0
     loop.tick(clock.now())
-    assert v3.lost and any("v3: lost" in p for p in loop.network.problems)
+    assert v3.lost and events[-1] == ("v3", EventKind.HEARTBEAT_LOST, None)
+    # Heard again, and fresh for stale_after_s: recovered (each reported once).
+    clock.t += 0.1
+    _place(v3.state, (3, 0, -10), clock.now())
+    loop.tick(clock.now())
+    assert events[-1:] == [("v3", EventKind.HEARTBEAT_RECOVERED, "hold")]
+    for _ in range(12):
+        clock.t += 0.1
+        for fv in loop.vehicles:
+            _place(fv.state, fv.last_position_ned_m, clock.now())
+        loop.tick(clock.now())
+    assert [e[1] for e in events if e[0] == "v3"].count(EventKind.TELEMETRY_RECOVERED) == 1
+
+
+def test_separation_breach_and_disarm_are_reported_on_their_edges():
+    clock = _Clock()
+    events: list[tuple[str, EventKind, str | None]] = []
+    loop = _loop(_mission(failsafe={"min_separation_m": 2.0}), clock,
+                 [(0, 0, -10), (0, 1.5, -10), (9, 0, -10)], events=events)  # fmt: skip
+    loop.tick(clock.now())
+    loop.tick(clock.now())
+    breaches = [e[0] for e in events if e[1] is EventKind.SEPARATION_BREACH]
+    assert sorted(breaches) == ["v1", "v2"]
+    loop.vehicles[2].state.base_mode = 1  # v3 disarmed in the air
+    loop.tick(clock.now())
+    assert events[-1] == ("v3", EventKind.DISARMED, None)
 
 
 def test_sensed_obstacle_ranges_become_points_in_the_shared_frame():
@@ -162,8 +179,8 @@ def test_sensed_obstacle_ranges_become_points_in_the_shared_frame():
     assert pts[-1] == pytest.approx([0.0, 5.0], abs=1e-3)  # 2 m east of v2 at (0, 3)
 
 
-def test_geofence_stops_at_the_edge_and_acts_on_a_breach():
-    failsafes: list[tuple[str, str]] = []
+def test_geofence_stops_at_the_edge_and_reports_a_breach():
+    events: list[tuple[str, EventKind, str | None]] = []
     clock = _Clock()
     mission = _mission(
         waypoints=[{"north_m": 20.0, "east_m": 0.0, "arrival_radius_m": 3.0}],
@@ -171,13 +188,13 @@ def test_geofence_stops_at_the_edge_and_acts_on_a_breach():
                   "action": "land"},
     )  # fmt: skip
     # v2 is alone 0.5 m short of the waypoint and 1.5 m from the fence: 3 m/s would cross it.
-    loop = _loop(mission, clock, [(0, 0, -10), (19.5, 0, -10), (3, 0, -10)], failsafes=failsafes)
+    loop = _loop(mission, clock, [(0, 0, -10), (19.5, 0, -10), (3, 0, -10)], events=events)
     rec = loop.tick(clock.now())
     assert rec.command_ned_m_s[1, :2] == pytest.approx([0.0, 0.0])
     assert rec.command_ned_m_s[0, 0] > 0.0  # the others still fly north
     _place(loop.vehicles[2].state, (3, 0, -25), clock.now())  # above the 20 m ceiling
     loop.tick(clock.now())
-    assert loop.vehicles[2].status == "fenced" and failsafes == [("v3", "land")]
+    assert events == [("v3", EventKind.FENCE_BREACH, "land")]
 
 
 def test_altitude_is_held_by_the_vertical_component():
@@ -192,7 +209,7 @@ def test_altitude_is_held_by_the_vertical_component():
 async def test_deadlines_are_absolute_so_lateness_does_not_accumulate():
     clock = _Clock(late_s=0.003)
     clock.extra = {5: 0.12}  # one stall of more than two periods
-    loop = _loop(_mission(), clock, [(0, 0, -10), (0, 4, -10), (4, 0, -10)], status="waiting")
+    loop = _loop(_mission(), clock, [(0, 0, -10), (0, 4, -10), (4, 0, -10)], state=State.CONNECTING)
     ticks = 0
 
     def stop() -> bool:

@@ -84,7 +84,8 @@ async def test_offboard_denied_once_then_accepted_and_the_flight_completes():
     # OFFBOARD was asked for with PX4's numbers; then AUTO.LAND at the end.
     assert fakes[0].mode_requests[0] == (129.0, 6.0, 0.0)
     assert fakes[0].mode_requests[-1] == (129.0, 4.0, 6.0)
-    assert all(v.arrived and v.status == "done" for v in report.vehicles)
+    assert all(v.arrived and v.status == "landed" for v in report.vehicles)
+    assert report.exit_status == 0
     assert all(not f.armed and f.up_m == 0.0 for f in fakes)  # landed and disarmed
     assert [p.phase for p in v1.phases] == [
         "connect", "preflight", "arm", "takeoff", "mode", "land",
@@ -120,7 +121,8 @@ async def test_a_silent_vehicle_fails_connect_and_the_others_still_fly():
     assert missing.status == "failed" and "no heartbeat" in missing.reason
     assert [p.phase for p in missing.phases] == ["connect"]
     assert report.vehicles[0].arrived and report.vehicles[2].arrived
-    assert report.to_dict()["failed"] == ["v2"]
+    assert list(report.to_dict()["failed"]) == ["v2"]
+    assert report.exit_status == 3  # a vehicle did not fly
 
 
 async def test_operator_stop_during_flock_lands_everyone():
@@ -143,7 +145,8 @@ async def test_operator_stop_during_flock_lands_everyone():
             f.close()
     assert not report.completed and report.stop_reason == "test operator"
     assert all(not f.armed for f in fakes)
-    assert all(v.status == "done" for v in report.vehicles)
+    assert all(v.status == "landed" for v in report.vehicles)
+    assert report.exit_status == 1  # ended early, nobody failed
     assert all(f.north_m > 0.5 for f in fakes)  # they did flock north before the stop
 
 
@@ -163,7 +166,7 @@ async def test_end_action_hold_puts_px4_in_auto_loiter():
     report, fakes, _ = await _fly(mission, [{}], ports)
     assert report.completed
     v = report.vehicles[0]
-    assert v.status == "done" and v.phases[-1].phase == "hold" and v.phases[-1].ok
+    assert v.status == "holding" and v.phases[-1].phase == "hold" and v.phases[-1].ok
     assert fakes[0].mode_requests[-1] == (129.0, 4.0, 3.0)  # AUTO.LOITER, still armed
     assert fakes[0].armed and fakes[0].up_m > 2.0
     assert report.problems == []
@@ -179,3 +182,26 @@ async def test_vehicle_with_the_wrong_autopilot_fails_connect():
     assert "is not px4" in wrong.reason
     assert any("not the expected 12" in p for p in report.problems)
     assert report.vehicles[0].arrived
+
+
+async def test_a_control_loop_that_stops_ticking_is_caught_by_the_watchdog(monkeypatch):
+    from swarmctl.control import ControlLoop
+
+    real_tick = ControlLoop.tick
+
+    async def stalling_run(self, should_stop):
+        for _ in range(10000):  # ticks until the flock starts, then hangs without an exception
+            if self.flocking:
+                await asyncio.Event().wait()
+            self.last_tick_s = self.clock.now()
+            real_tick(self, self.clock.now())
+            await self.clock.sleep(self.period_s)
+
+    monkeypatch.setattr(ControlLoop, "run", stalling_run)
+    ports = _free_udp_ports(2)
+    mission = _mission(ports, waypoints=[{"north_m": 300.0, "east_m": 0.0}])
+    report, fakes, _ = await _fly(mission, [{}, {}], ports)
+    assert report.exit_status == 4
+    assert any("watchdog" in f and "stopped ticking" in f for f in report.fatal), report.fatal
+    assert all(v.status == "landed" for v in report.vehicles)
+    assert all(not f.armed and f.up_m == 0.0 for f in fakes)  # the stop action put them down

@@ -3,8 +3,14 @@
 Owns the wiring of one flight: the mission, the network and its clock, the
 optional bundled SITL (a subprocess), the flight recorder (.tlog tap and per-tick
 trace), the live view, the MQTT bridge (telemetry out, operator commands in),
-Ctrl-C handling (first: land/hold everyone and exit cleanly; second: exit at
-once) and the final summary on screen and as JSON.
+signals and the final summary on screen and as JSON.
+
+Signals: the first SIGINT (Ctrl-C), SIGTERM (systemd, ``docker stop``, most
+supervisors) or SIGHUP (a closed SSH session) ends the flight cleanly: the stop
+action for every airborne vehicle, wait for its confirmation, the summary. A
+second one exits at once (status 128 + signal number). The exit status is the
+flight report's (:mod:`swarmctl.flight.report`): 0 only when every vehicle
+finished its mission.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ __all__ = ["add_arguments", "fly", "run"]
 log = logging.getLogger(__name__)
 
 _SNAPSHOT_HZ = 4.0
+# The signals that end a flight cleanly the first time, and at once the second.
+_SIGNAL_NAMES: dict[int, str] = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,7 +98,7 @@ async def fly(
     view: bool = True,
     stop_action: str | None = None,
 ) -> int:
-    """Fly ``mission``; returns the exit code (0 = the flock reached the last waypoint)."""
+    """Fly ``mission``; returns the exit status (see :mod:`swarmctl.flight.report`)."""
     from swarmctl.flight import Flight
     from swarmctl.link.clock import ScaledClock
     from swarmctl.link.network import Network
@@ -112,27 +120,29 @@ async def fly(
         system_id=gs.system_id,
         component_id=gs.component_id,
         signing_key=_signing_key(mission),
+        heartbeat_hz=gs.heartbeat_hz,
     )
     flight = Flight(mission, net, clock)
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
-    interrupts = 0
+    interrupts: list[int] = []
 
-    def on_sigint() -> None:
-        nonlocal interrupts
-        interrupts += 1
-        if interrupts == 1:
+    def on_signal(signum: int) -> None:
+        interrupts.append(signum)
+        name = _SIGNAL_NAMES[signum]
+        if len(interrupts) == 1:
             print(
-                "swarmctl fly: Ctrl-C: ending the flight "
-                f"({stop_action or mission.end} for every airborne vehicle); Ctrl-C again to quit now",
+                f"swarmctl fly: {name}: ending the flight "
+                f"({stop_action or mission.end} for every airborne vehicle); again to quit now",
                 file=sys.stderr,
             )
-            flight.request_stop(stop_action, reason="Ctrl-C")
+            flight.request_stop(stop_action, reason=name)
         elif main_task is not None:
             main_task.cancel()
 
-    with contextlib.suppress(NotImplementedError, RuntimeError):
-        loop.add_signal_handler(signal.SIGINT, on_sigint)
+    for signum in _SIGNAL_NAMES:
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(signum, on_signal, signum)
 
     def on_command(cmd: Any) -> None:
         try:
@@ -155,17 +165,12 @@ async def fly(
         async with FlightTelemetry(mission, summary_path=summary_path, view=view) as telemetry:
             telemetry.attach(network=net, loop=flight.loop)
             async with _maybe_sitl(sitl_cfg, mission.log.directory), net:
-                snap_task = asyncio.create_task(snapshots(telemetry), name="snapshots")
-                try:
-                    report = await flight.run()
-                finally:
-                    snap_task.cancel()
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await snap_task
+                report = await flight.run(background={"snapshots": snapshots(telemetry)})
             telemetry.update(flight.snapshot())
             notes = tuple(report.problems)
             if report.stop_reason:
                 notes += (f"stopped: {report.stop_reason}",)
+            notes += (f"exit status {report.exit_status}",)
             telemetry.finish(
                 duration_s=report.duration_s,
                 mean_compactness_m=report.mean_compactness_m,
@@ -173,14 +178,23 @@ async def fly(
                 waypoints_reached=report.waypoints_reached,
                 timing=report.timing,
                 notes=notes,
-                vehicle_notes={v.vehicle_id: v.reason for v in report.vehicles if v.reason},
+                vehicle_notes={v.vehicle_id: v.failure for v in report.vehicles if v.failure},
             )
     except asyncio.CancelledError:
+        if not interrupts:
+            raise
         print("swarmctl fly: interrupted twice; exiting without waiting for vehicles", file=sys.stderr)
-        return 130
+        return 128 + interrupts[-1]
     except LinkError as err:
         raise UserError(str(err)) from None
     finally:
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.remove_signal_handler(signal.SIGINT)
-    return 0 if report.completed else 1
+        for signum in _SIGNAL_NAMES:
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.remove_signal_handler(signum)
+    status = report.exit_status
+    if status:
+        failed = ", ".join(f"{v.vehicle_id} ({v.failure})" for v in report.failed_vehicles)
+        why = "; ".join(report.fatal) or (f"vehicles that did not finish: {failed}" if failed
+                                          else report.stop_reason)  # fmt: skip
+        print(f"swarmctl fly: exit status {status}: {why}", file=sys.stderr)
+    return status

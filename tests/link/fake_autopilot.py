@@ -1,8 +1,9 @@
 """A minimal scripted autopilot on loopback UDP for flight-phase tests (not the SITL).
 
 Enough PX4/ArduPilot behaviour to walk the phases: heartbeats, GLOBAL_POSITION_INT,
-HOME_POSITION on request, arm, takeoff, mode changes (with a deny-N-times knob),
-velocity setpoints in the flock mode, landing and auto-disarm. Kinematics are ideal.
+HOME_POSITION on request, the failsafe parameters (PARAM_REQUEST_READ), arm, takeoff,
+mode changes (with a deny-N-times knob), velocity setpoints in the flock mode, landing and
+auto-disarm. Kinematics are ideal.
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from typing import Any
+import struct
+from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -35,6 +37,7 @@ class FakeAutopilot(FakeVehicle):
         autopilot = mavlink.MAV_AUTOPILOT_PX4 if flavour == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         super().__init__(system_id, gcs_address, autopilot=autopilot, ack_policy=self._policy)
         self.flavour = flavour
+        self._params_seen = 0
         self.home = (lat_deg, lon_deg, alt_m)
         self.north_m = 0.0
         self.east_m = 0.0
@@ -62,6 +65,35 @@ class FakeAutopilot(FakeVehicle):
     @property
     def armed(self) -> bool:
         return bool(self.base_mode & 128)
+
+    # A vehicle prepared for swarmctl: ground-station loss lands it (see docs/mission-format.md).
+    PARAMS: ClassVar[dict[str, dict[str, tuple[float, int]]]] = {
+        "px4": {"COM_OF_LOSS_T": (1.0, 9), "COM_OBL_RC_ACT": (4, 6), "NAV_DLL_ACT": (2, 6),
+                "COM_DL_LOSS_T": (10, 6), "COM_FAIL_ACT_T": (5.0, 9), "COM_DLL_EXCEPT": (0, 6)},
+        "ardupilot": {"FS_GCS_ENABLE": (5, 2), "FS_GCS_TIMEOUT": (2.0, 9), "GUID_TIMEOUT": (3.0, 9),
+                      "SYSID_MYGCS": (255, 4)},
+    }  # fmt: skip
+
+    def _on_datagram(self, data: bytes) -> None:
+        super()._on_datagram(data)
+        if self.silent:
+            return
+        for msg in self.received[self._params_seen:]:
+            if msg.get_type() == "PARAM_REQUEST_READ" and msg.target_system == self.system_id:
+                self._answer_param(msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode())
+        self._params_seen = len(self.received)
+
+    def _answer_param(self, name: str) -> None:
+        table = self.PARAMS[self.flavour]
+        if name not in table:
+            return  # as both autopilots do: an unknown name gets no answer
+        value, ptype = table[name]
+        if ptype != 9 and self.flavour == "px4":  # PX4: the integer's bytes in the float
+            (wire,) = struct.unpack("<f", struct.pack("<i", int(value)))
+        else:  # ArduPilot (and every REAL32): the value as a float
+            wire = float(value)
+        index = list(table).index(name)
+        self.send(mavlink.MAVLink_param_value_message(name.encode(), wire, ptype, len(table), index))
 
     def _policy(self, msg: Any) -> int | None:
         if self.silent:

@@ -9,9 +9,11 @@ speed-up so the flight takes a fraction of real time.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 import re
 import socket
+from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any
 
@@ -82,17 +84,43 @@ def load_on_free_ports(name: str, **overrides: Any) -> Mission:
     return parse_mission(doc, path)
 
 
+During = Callable[[Flight, Simulator], Coroutine[Any, Any, None]]
+
+
 async def fly_against_sitl(
-    mission: Mission, timeout_s: float = 110.0, work_dir: Path | None = None
+    mission: Mission,
+    timeout_s: float = 110.0,
+    work_dir: Path | None = None,
+    *,
+    during: During | None = None,
+    sitl_overrides: dict[str, Any] | None = None,
 ) -> tuple[FlightReport, Simulator, Flight]:
+    """Fly ``mission``; ``during(flight, sim)`` runs alongside (a test's hand on the world)."""
     assert mission.sitl is not None
-    cfg = config_from_dict(sitl_config(mission, work_dir))
+    doc = sitl_config(mission, work_dir)
+    doc.update(sitl_overrides or {})
+    cfg = config_from_dict(doc)
     keys = {v.signing_key for v in mission.vehicles}
     clock = ScaledClock(mission.sitl.speedup)
-    async with Network(clock=clock, signing_key=next(iter(keys))) as net:
+    gs = mission.ground_station
+    async with Network(clock=clock, signing_key=next(iter(keys)), heartbeat_hz=gs.heartbeat_hz) as net:
         flight = Flight(mission, net)
         task = asyncio.create_task(flight.run())
         await asyncio.sleep(0.05)  # links open before the SITL speaks
         async with Simulator(cfg) as sim:
-            report = await asyncio.wait_for(task, timeout_s)
+            side = asyncio.create_task(during(flight, sim)) if during is not None else None
+            try:
+                report = await asyncio.wait_for(task, timeout_s)
+            finally:
+                if side is not None:
+                    side.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await side
     return report, sim, flight
+
+
+async def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> None:
+    """Wall-clock bounded wait for ``predicate`` (AssertionError on timeout)."""
+    async with asyncio.timeout(timeout_s):
+        while not predicate():  # noqa: ASYNC110 -- the condition lives in other objects: poll it
+            await asyncio.sleep(poll_s)

@@ -88,7 +88,7 @@ def test_ctrl_c_lands_everyone_then_exits(tmp_path):
     data = json.loads(summary.read_text())
     assert any("Ctrl-C" in n for n in data["notes"])
     assert not any(v["arrived"] for v in data["vehicles"])
-    assert all(v["final_phase"] in ("land", "done") for v in data["vehicles"]), data["vehicles"]
+    assert all(v["final_phase"] in ("landing", "landed") for v in data["vehicles"]), data["vehicles"]
 
 
 def test_second_ctrl_c_exits_at_once(tmp_path):

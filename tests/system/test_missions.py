@@ -27,6 +27,7 @@ async def test_paper_obstacle_scenario_ten_px4_all_arrive_without_crash():
     assert all(_landed(sim, v.system_id) for v in mission.vehicles)
     assert report.min_separation_m > mission.failsafe.min_separation_m
     assert report.to_dict()["lost"] == [] and report.problems == []
+    assert report.exit_status == 0
 
 
 async def test_ardupilot_mission_guided_then_land():
@@ -36,7 +37,7 @@ async def test_ardupilot_mission_guided_then_land():
     assert report.completed, report.stop_reason
     assert sim.events == []
     for v in report.vehicles:
-        assert v.arrived and v.status == "done"
+        assert v.arrived and v.status == "landed"
         assert [p.phase for p in v.phases][:5] == ["connect", "preflight", "mode", "arm", "takeoff"]
     assert all(_landed(sim, v.system_id) for v in mission.vehicles)
 
@@ -85,12 +86,13 @@ async def test_link_loss_mid_flight_vehicle_reported_and_held_rest_finish():
     assert report.completed, report.stop_reason
     by_id = {v.vehicle_id: v for v in report.vehicles}
     dead = by_id.pop("px4-3")
-    assert dead.status == "stale" and dead.lost and not dead.arrived
+    assert dead.status == "lost" and dead.lost and not dead.arrived and dead.failure
     assert report.to_dict()["lost"] == ["px4-3"]
     assert any("px4-3" in p and "hold" in p for p in report.problems)
-    assert all(v.arrived and v.status == "done" for v in by_id.values())
+    assert all(v.arrived and v.status == "landed" and not v.failure for v in by_id.values())
+    assert report.exit_status == 3  # one vehicle did not finish
     t = sim.truth(3)
-    assert t.armed and not t.crashed and -t.position_ned_m[2] > 5.0  # still airborne, holding
+    assert not t.crashed  # its own offboard-loss failsafe is in charge
     assert all(_landed(sim, i) for i in (1, 2, 4, 5, 6))
     assert sim.events == []
 

@@ -39,7 +39,7 @@ async def test_mqtt_land_command_lands_every_vehicle(mosquitto, tmp_path):
     assert code == 1  # stopped before the waypoint, on purpose
     data = json.loads(summary.read_text())
     assert any("operator command land" in n for n in data["notes"])
-    assert all(v["final_phase"] in ("land", "done") for v in data["vehicles"]), data["vehicles"]
+    assert all(v["final_phase"] in ("landing", "landed") for v in data["vehicles"]), data["vehicles"]
     # Landing is confirmed by telemetry (on the ground or disarmed); a failure would be a note.
     assert not any("not on the ground" in n or "no COMMAND_ACK" in n for n in data["notes"])
     assert all(not v.get("note") for v in data["vehicles"]), data["vehicles"]

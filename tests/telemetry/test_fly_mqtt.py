@@ -83,7 +83,7 @@ async def test_fly_publishes_telemetry_and_lands_on_an_mqtt_command(
                                             "reason": "stopped"}
     for n in range(1, VEHICLES + 1):
         states = seen[f"{PREFIX}/vehicles/v{n}/state"]
-        assert any(s["phase"] == "flock" and s["armed"] for s in states)
+        assert any(s["phase"] == "flocking" and s["armed"] for s in states)
         assert -states[-1]["position_ned_m"][2] < 1.0, "landed at the end"
     result = json.loads(summary.read_text())
     assert result["arrived_count"] == 0 and not result["success"]
