@@ -20,6 +20,7 @@ import psutil  # type: ignore[import-untyped]
 import pytest
 
 from swarmctl.flight.sitl import SitlProcess, die_with_parent, sitl_config
+from tests.processes import gone
 from tests.system.harness import load_on_free_ports
 
 pytestmark = pytest.mark.timeout(60)
@@ -35,20 +36,6 @@ if "stubborn" in sys.argv:
 print("ready", flush=True)
 time.sleep(600)
 """
-
-
-def gone(pid: int, within_s: float = 10.0) -> bool:
-    """True once ``pid`` has exited (a zombie left for an absent reaper counts as gone)."""
-    deadline = time.monotonic() + within_s
-    while True:
-        try:
-            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
-                return True
-        except psutil.NoSuchProcess:
-            return True
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
 
 
 def kill_group(pgid: int) -> None:

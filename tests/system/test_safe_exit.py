@@ -17,6 +17,7 @@ from datetime import UTC, datetime, timedelta
 import psutil  # type: ignore[import-untyped]
 import pytest
 
+from tests.processes import gone
 from tests.system.test_fly_cli import _fly, _mission_file, _wait_for_flocking
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(150)]
@@ -32,20 +33,6 @@ def _sitl_child(proc: subprocess.Popen[str], within_s: float = 30.0) -> psutil.P
                     return child
         time.sleep(0.05)
     raise AssertionError("no SITL child process")
-
-
-def _gone(p: psutil.Process, within_s: float) -> bool:
-    """Exited within the time (a zombie no one reaps, once re-parented, counts as gone)."""
-    deadline = time.monotonic() + within_s
-    while True:
-        try:
-            if not p.is_running() or p.status() == psutil.STATUS_ZOMBIE:
-                return True
-        except psutil.NoSuchProcess:
-            return True
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
 
 
 @contextlib.contextmanager
@@ -74,7 +61,7 @@ def test_sigkill_of_the_controller_takes_its_sitl_down(tmp_path):
             assert sitl.is_running()
             proc.send_signal(signal.SIGKILL)  # no handler, no cleanup: only the kernel acts
             proc.wait(10)
-            assert _gone(sitl, 5.0), "the SITL outlived its controller"
+            assert gone(sitl.pid, 5.0), "the SITL outlived its controller"
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
@@ -100,7 +87,7 @@ def test_sigterm_or_sighup_lands_everyone_and_leaves_no_process_behind(tmp_path,
             data = json.loads(summary.read_text())
             assert all(v["final_phase"] == "landed" for v in data["vehicles"]), data["vehicles"]
             assert any(signal.Signals(signum).name in n for n in data["notes"]), data["notes"]
-            assert all(_gone(p, 5.0) for p in descendants), "a child outlived the controller"
+            assert all(gone(p.pid, 5.0) for p in descendants), "a child outlived the controller"
 
 
 def test_a_trace_on_a_full_disk_keeps_the_summary_and_the_exit_status(tmp_path):
