@@ -9,7 +9,7 @@ minimum over vehicles), tick start jitter p50/p99 (lateness against the absolute
 deadline), tick compute time p50/p99, and the CPU share of one core used by the
 controller process and by the SITL process (psutil).
 
-    .venv/bin/python bench/bench_fly.py --vehicles 10,50,100,250 --seconds 20
+    .venv/bin/python -m bench.bench_fly --vehicles 10,50,100,250 --seconds 20
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ async def measure(n: int, seconds: float, rate_hz: float) -> dict[str, float]:
     me = psutil.Process()
     with tempfile.TemporaryDirectory() as tmp:
         async with (
-            Network(clock=WallClock()) as net,
+            Network(clock=WallClock(), heartbeat_hz=mission.ground_station.heartbeat_hz) as net,
             SitlProcess(sitl_config(mission), Path(tmp), ready_timeout_s=60.0) as sitl,
         ):
             assert sitl.proc is not None
@@ -110,7 +110,8 @@ async def measure(n: int, seconds: float, rate_hz: float) -> dict[str, float]:
             sent1 = [fv.setpoints_sent for fv in flight.vehicles]
             jitter = np.array(timing.jitter_s[k0:])
             compute = np.array(timing.compute_s[k0:])
-            flocking = sum(fv.status == "flocking" for fv in flight.vehicles)
+            in_flock = [fv.status == "flocking" for fv in flight.vehicles]
+            flocking = sum(in_flock)
             for fv in flight.vehicles:
                 if fv.status != "flocking":
                     print(f"  {fv.spec.id}: {fv.status} in {fv.phase}: {fv.reason}", flush=True)
@@ -121,11 +122,7 @@ async def measure(n: int, seconds: float, rate_hz: float) -> dict[str, float]:
             await asyncio.wait_for(task, 120.0)
     wall = wall1 - wall0
     # Over the vehicles that flock: one that failed a phase gets no setpoints by design.
-    rates = [
-        (b - a) / wall
-        for a, b, fv in zip(sent0, sent1, flight.vehicles, strict=True)
-        if fv.status in ("flocking", "done")
-    ]
+    rates = [(b - a) / wall for a, b, ok in zip(sent0, sent1, in_flock, strict=True) if ok]
     return {
         "vehicles": n,
         "flocking": flocking,
