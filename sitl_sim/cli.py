@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency-ms", type=float, help="added latency on every link")
     p.add_argument("--jitter-ms", type=float, help="added random latency on every link")
     p.add_argument("--gps-noise", type=float, help="GPS position noise (std, metres) on every vehicle")
+    p.add_argument(
+        "--gps-correlation", type=float, default=0.0, metavar="SECONDS",
+        help="correlation time of the GPS noise (first-order Gauss-Markov); 0 = white noise",
+    )
     p.add_argument("--log", type=Path, help="write ground truth and crash events here (JSON lines)")
     p.add_argument("--log-rate", type=float, default=1.0, help="truth snapshots per sim second")
     p.add_argument("--quiet", "-q", action="store_true", help="no banner, no event lines")
@@ -153,7 +157,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
             }
         )
     if args.gps_noise is not None:
-        faults.append({"kind": "gps_noise", "std_m": args.gps_noise})
+        faults.append({"kind": "gps_noise", "std_m": args.gps_noise, "correlation_s": args.gps_correlation})
     if faults:
         data["faults"] = faults
     return config_from_dict(data, source, base_dir)

@@ -64,7 +64,8 @@ class FaultConfig:
     """A fault for one vehicle (``vehicle`` = system id) or all (``vehicle`` = None).
 
     kind ``link``: loss_fraction, latency_ms, jitter_ms on both directions;
-    ``gps_noise``: std_m of white noise on reported positions;
+    ``gps_noise``: std_m of noise on reported positions, white, or time-correlated
+    (first-order Gauss-Markov, stationary std ``std_m``) when ``correlation_s`` > 0;
     ``link_silent`` / ``motor_failure``: from at_s (sim time) on.
     """
 
@@ -75,6 +76,7 @@ class FaultConfig:
     latency_ms: float = 0.0
     jitter_ms: float = 0.0
     std_m: float = 0.0
+    correlation_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -415,6 +417,7 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
                     latency_ms=fa.number("latency_ms", 0.0, minimum=0.0),
                     jitter_ms=fa.number("jitter_ms", 0.0, minimum=0.0),
                     std_m=fa.number("std_m", 0.0, minimum=0.0),
+                    correlation_s=fa.number("correlation_s", 0.0, minimum=0.0),
                 )
             )
             fa.finish()

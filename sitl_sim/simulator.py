@@ -108,6 +108,9 @@ class Simulator:
         ]
         self.by_system_id = {ap.system_id: ap for ap in self.autopilots}
         self.gps_noise_std_m = np.zeros(n)
+        self.gps_correlation_s = np.zeros(n)  # 0: white noise
+        self.gps_error_m = np.zeros((n, 3))  # the Gauss-Markov state
+        self._gps_time_s: float | None = None
         self.events: list[CrashEvent] = []
         self.crash_listeners: list[Callable[[CrashEvent], None]] = []
         self.vehicle_links: list[Link] = []
@@ -163,7 +166,7 @@ class Simulator:
             if f.kind == "link":
                 self.set_link_fault(f.vehicle, f.loss_fraction, f.latency_ms, f.jitter_ms)
             elif f.kind == "gps_noise":
-                self.set_gps_noise(f.vehicle, f.std_m)
+                self.set_gps_noise(f.vehicle, f.std_m, f.correlation_s)
         if self.paced:
             self._task = asyncio.create_task(self._run(), name="sitl-step-loop")
 
@@ -346,8 +349,25 @@ class Simulator:
             else:
                 link.queue(frame)
 
-    def set_gps_noise(self, system_id: int | None, std_m: float) -> None:
-        self.gps_noise_std_m[self._indices(system_id)] = std_m
+    def set_gps_noise(self, system_id: int | None, std_m: float, correlation_s: float = 0.0) -> None:
+        """Position noise: white (``correlation_s`` 0) or first-order Gauss-Markov, std ``std_m``."""
+        idx = self._indices(system_id)
+        self.gps_noise_std_m[idx] = std_m
+        self.gps_correlation_s[idx] = correlation_s
+        # Start in the stationary distribution, so the error has its std from the first sample.
+        self.gps_error_m[idx] = self.rng.normal(size=self.gps_error_m[idx].shape) * std_m
+
+    def advance_gps_error(self, now: float) -> NDArray[np.float64]:
+        """e <- a e + std sqrt(1 - a^2) n, a = exp(-dt / tau): stationary std, correlation exp(-lag/tau)."""
+        dt = 0.0 if self._gps_time_s is None else max(0.0, now - self._gps_time_s)
+        self._gps_time_s = now
+        tau = self.gps_correlation_s
+        a = np.where(tau > 0.0, np.exp(-dt / np.where(tau > 0.0, tau, 1.0)), 0.0)
+        noise = self.rng.normal(size=self.gps_error_m.shape)
+        self.gps_error_m = a[:, None] * self.gps_error_m + (
+            self.gps_noise_std_m * np.sqrt(1.0 - a * a)
+        )[:, None] * noise
+        return self.gps_error_m
 
     def silence(self, system_id: int) -> None:
         """The vehicle's link goes silent (it keeps flying on its own)."""
@@ -511,7 +531,7 @@ class Simulator:
         f = self.fleet
         world = f.position_ned_m
         if self.gps_noise_std_m.any():
-            world = world + self.rng.normal(size=world.shape) * self.gps_noise_std_m[:, None]
+            world = world + self.advance_gps_error(now)
         lat, lon, alt = self.origins.geodetic(world)
         home_alt = self._home_alts()
         ranges = None

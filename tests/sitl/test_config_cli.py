@@ -147,7 +147,8 @@ def test_the_documented_example_file_loads(tmp_path: Path) -> None:
     f.write_text(example)
     cfg = load_config(f)
     assert cfg.system_ids == (1, 2)
-    assert len(cfg.obstacles) == 5 and len(cfg.faults) == 4
+    assert len(cfg.obstacles) == 5 and len(cfg.faults) == 5
+    assert cfg.faults[2].correlation_s == 5.0  # the time-correlated GPS noise row
     assert cfg.failsafe.geofence_radius_m == 300 and cfg.signing_key is not None
 
 

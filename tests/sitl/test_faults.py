@@ -77,3 +77,21 @@ async def test_latency_holds_traffic_back(make_sim: Factory) -> None:
     await asyncio.sleep(1.2)
     await sim.advance(0.1)
     assert [m.result for m in client.of_type("COMMAND_ACK") if m.command == 400] == [0]
+
+
+async def test_time_correlated_gps_noise_has_its_std_and_correlation_time(make_sim: Factory) -> None:
+    """First-order Gauss-Markov: stationary std, autocorrelation exp(-lag / tau), per axis."""
+    sim, _client = await make_sim(config(vehicles=50))
+    sim.set_gps_noise(None, 1.5, correlation_s=2.0)
+    dt = 0.1
+    errors = np.array([sim.advance_gps_error(k * dt).copy() for k in range(2000)])  # (T, 50, 3)
+    samples = errors.reshape(len(errors), -1)
+    assert abs(float(np.std(samples)) - 1.5) < 0.1
+    for lag_s in (0.5, 2.0, 4.0):
+        k = round(lag_s / dt)
+        r = np.mean(samples[:-k] * samples[k:]) / np.mean(samples * samples)
+        assert abs(r - np.exp(-lag_s / 2.0)) < 0.06, (lag_s, r)
+    # correlation_s 0 keeps the white noise of before: no correlation from one sample to the next
+    sim.set_gps_noise(None, 1.5)
+    white = np.array([sim.advance_gps_error(200.0 + k * dt).copy() for k in range(400)]).reshape(400, -1)
+    assert abs(np.mean(white[:-1] * white[1:]) / np.mean(white * white)) < 0.05
