@@ -6,7 +6,8 @@ and the reply to every command (COMMAND_ACK with PX4-like results). Flavour
 numbers come from the profile in ``flavours.py``; motion goes through the
 vehicle's row of the shared :class:`~sitl_sim.fleet.Fleet`. Input is decoded
 pymavlink messages, output is pymavlink message objects handed to ``send``; no
-sockets, no clock of its own.
+sockets. Its boot clock (TIMESYNC answers) is the simulator's, injected as ``clock``:
+the sim time that ``time_boot_ms`` stamps also count.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.codec import mavlink
+from sitl_sim.codec import Timesync, mavlink, timesync_target
 from sitl_sim.config import SimConfig, VehicleConfig
 from sitl_sim.flavours import Behaviour, Profile, make_profile
 from sitl_sim.fleet import Fleet
@@ -137,6 +138,7 @@ class Autopilot:
         send: Callable[[Any], None],
         rates_hz: FloatArray,
         next_due_s: FloatArray,
+        clock: Callable[[], float] | None = None,
     ) -> None:
         self.index = index
         self.vehicle = vehicle
@@ -183,6 +185,8 @@ class Autopilot:
         # In HOLD/LAND/RTL because OFFBOARD lost its setpoints (PX4 still "means" OFFBOARD).
         self.after_setpoint_loss = False
         self.now_s = 0.0
+        # The vehicle's boot clock (sim s), read between steps; the step time when not given.
+        self.clock: Callable[[], float] = clock or (lambda: self.now_s)
         # Views into the simulator's (N, len(STREAMS)) schedule arrays.
         self.rates_hz = rates_hz
         self.next_due_s = next_due_s
@@ -200,6 +204,7 @@ class Autopilot:
             "PARAM_REQUEST_LIST": self._on_param_list,
             "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set,
+            "TIMESYNC": self._on_timesync,
         }
         self.params = parameters(vehicle.flavour, vehicle.system_id, config.failsafe)
 
@@ -313,6 +318,22 @@ class Autopilot:
             self.gcs_lost = False
             self.gcs_loss_acted = False
             self.statustext("Ground station connection regained")
+
+    def _on_timesync(self, msg: Any) -> None:
+        # A request (tc1 == 0) is answered with tc1 = the boot clock in ns and ts1 echoed:
+        # PX4 src/modules/mavlink/mavlink_timesync.cpp (tc1 = hrt_absolute_time() * 1000),
+        # ArduPilot libraries/GCS_MAVLink/GCS_Common.cpp handle_timesync (tc1 = receive time
+        # in ns). Answers (tc1 != 0) are to requests a vehicle sends itself: none here.
+        if msg.tc1 != 0:
+            return
+        target_system, target_component = timesync_target(msg)
+        if not self._addressed(target_system, target_component):
+            return
+        tc1 = max(1, round(self.clock() * 1e9))
+        if self.profile.timesync_answer_addressed:
+            self.send(Timesync(tc1, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()))
+        else:
+            self.send(Timesync(tc1, msg.ts1))
 
     def _on_command_int(self, msg: Any) -> None:
         if not self._addressed(msg.target_system, msg.target_component):

@@ -13,18 +13,38 @@ from __future__ import annotations
 import struct
 import time
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, frame_v2
+from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, frame_payload, frame_v2
 
-__all__ = ["Decoder", "Encoder", "mavlink", "payload_of", "signing_timestamp"]
+__all__ = ["Decoder", "Encoder", "Timesync", "mavlink", "payload_of", "signing_timestamp", "timesync_target"]
 
 _LOCAL_POSITION_NED = struct.Struct("<Iffffff")
 _GLOBAL_POSITION_INT = struct.Struct("<IiiiihhhH")
 _ATTITUDE = struct.Struct("<Iffffff")
 _OBSTACLE_DISTANCE = struct.Struct("<Q72HHHBBffB")
+_TIMESYNC = struct.Struct("<qqBB")
+
+
+class Timesync(mavlink.MAVLink_timesync_message):  # type: ignore[misc]
+    """TIMESYNC with the target fields of the current common.xml (MAVLink 2 extensions),
+    which pymavlink's bundled dialect lacks; framed by :meth:`Encoder.encode` like any message."""
+
+    ordered_fieldnames: ClassVar[list[str]] = ["tc1", "ts1", "target_system", "target_component"]
+    unpacker = _TIMESYNC
+
+    def __init__(self, tc1: int, ts1: int, target_system: int = 0, target_component: int = 0) -> None:
+        super().__init__(tc1, ts1)
+        self.target_system = target_system
+        self.target_component = target_component
+
+
+def timesync_target(msg: Any) -> tuple[int, int]:
+    """(target_system, target_component) of a decoded TIMESYNC; (0, 0) when not sent (protocol v1)."""
+    _, _, system, component = _TIMESYNC.unpack_from(frame_payload(bytes(msg.get_msgbuf()), _TIMESYNC.size))
+    return int(system), int(component)
 
 
 def signing_timestamp(now_unix_s: float | None = None) -> int:

@@ -3,7 +3,7 @@
 Owns mode numbers (custom_mode encoding), the mode a vehicle boots in, which mode
 follows external setpoints (PX4 OFFBOARD, ArduPilot GUIDED), setpoint timeouts,
 the ground-station-loss failsafe (PX4 data link loss, ArduPilot GCS failsafe) and
-NAV_TAKEOFF altitude semantics. The state machine in ``autopilot.py`` asks the
+NAV_TAKEOFF altitude semantics, and how TIMESYNC is answered. The state machine in ``autopilot.py`` asks the
 profile and never tests the flavour name itself.
 """
 
@@ -70,6 +70,9 @@ class Profile:
     # PX4 re-checks the failsafe every cycle while the link is lost; ArduPilot acts once.
     gcs_loss_level_triggered: bool
     gcs_loss_disarms_on_ground: bool  # ArduPilot: armed and landed -> disarm
+    # TIMESYNC answers: PX4 addresses them to the requester (protocol v2, mavlink_timesync.cpp);
+    # ArduPilot broadcasts them (v1, GCS_Common.cpp handle_timesync sends tc1 and ts1 only).
+    timesync_answer_addressed: bool
 
     def mode_of(self, behaviour: Behaviour) -> int:
         return self.behaviour_mode[behaviour]
@@ -262,6 +265,7 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             gcs_loss_delay_s=failsafe.px4_fail_act_s if failsafe.px4_fail_act_s > 0.1 else 0.0,
             gcs_loss_level_triggered=True,
             gcs_loss_disarms_on_ground=False,
+            timesync_answer_addressed=True,
             gcs_loss_except=failsafe.px4_dll_except,
         )
     if flavour == "ardupilot":
@@ -291,5 +295,6 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             gcs_loss_delay_s=0.0,
             gcs_loss_level_triggered=False,
             gcs_loss_disarms_on_ground=True,
+            timesync_answer_addressed=False,
         )
     raise ValueError(f"unknown flavour {flavour!r}")

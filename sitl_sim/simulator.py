@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from sitl_sim.autopilot import NAMES_BY_ID, STREAMS, Autopilot, default_rates_hz
-from sitl_sim.codec import Decoder, Encoder
+from sitl_sim.codec import Decoder, Encoder, timesync_target
 from sitl_sim.config import SimConfig
 from sitl_sim.endpoint import Link, LinkFault, open_link
 from sitl_sim.fleet import Fleet
@@ -87,6 +87,7 @@ class Simulator:
         self.n = n
         self.dt_s = 1.0 / cfg.sim_rate_hz
         self.time_s = 0.0
+        self._step_wall_s = time.monotonic()
         self.rng = np.random.default_rng(cfg.seed)
         self._link_rng = random.Random(cfg.seed + 1)
         self.fleet = Fleet(n)
@@ -102,7 +103,8 @@ class Simulator:
         self.encoders = [Encoder(v.system_id, 1, cfg.signing_key) for v in cfg.vehicles]
         self.autopilots = [
             Autopilot(
-                i, v, cfg, self.fleet, self.origins, self._sender(i), self.rates_hz[i], self.next_due_s[i]
+                i, v, cfg, self.fleet, self.origins, self._sender(i), self.rates_hz[i], self.next_due_s[i],
+                clock=self.clock_s,
             )
             for i, v in enumerate(cfg.vehicles)
         ]
@@ -231,6 +233,17 @@ class Simulator:
             else:
                 await self.advance(self.dt_s)
         return True
+
+    def clock_s(self) -> float:
+        """The vehicles' boot clock (sim s), which time_boot_ms stamps and TIMESYNC answers read.
+
+        Paced, it runs on between steps (capped at the next step's time, so it never
+        goes back); unpaced, time only moves with the steps.
+        """
+        if not self.paced:
+            return self.time_s
+        between_s = (time.monotonic() - self._step_wall_s) * self.config.speedup
+        return self.time_s + min(max(between_s, 0.0), self.dt_s)
 
     # ------------------------------------------------------------------ ports and truth
     @property
@@ -423,6 +436,8 @@ class Simulator:
             self.autopilots[index].handle(msg, self.time_s)
             return
         target = getattr(msg, "target_system", None)
+        if msg.get_type() == "TIMESYNC":  # its target is an extension pymavlink does not decode
+            target = timesync_target(msg)[0]
         if target is None:
             if msg.get_type() != "HEARTBEAT":
                 return
@@ -438,6 +453,7 @@ class Simulator:
         t_start = time.perf_counter()
         self.stats.steps += 1
         self.time_s = self.stats.steps * self.dt_s
+        self._step_wall_s = time.monotonic()
         now = self.time_s
         f = self.fleet
         while self._timed_faults and self._timed_faults[0].at_s <= now:

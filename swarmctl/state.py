@@ -29,6 +29,10 @@ class VehicleSnapshot:
     lost: bool = False                          # no heartbeat beyond the lost threshold
     crashed: bool = False
     arrived: bool = False
+    # Age of the newest position measurement (controller clock now minus when it was measured,
+    # through the vehicle's TIMESYNC offset) and the newest TIMESYNC round trip; None: unknown.
+    telemetry_age_s: float | None = None
+    rtt_s: float | None = None
 
     @property
     def speed_m_s(self) -> float:

@@ -425,6 +425,8 @@ class Flight:
                     lost=state is State.LOST,
                     crashed=state is State.FAILED and fv.fsm.reason.startswith("disarmed in flight"),
                     arrived=fv.arrived,
+                    telemetry_age_s=None if s.global_position is None else s.position_age_s(now),
+                    rtt_s=s.rtt_s,
                 )
             )
         return SwarmSnapshot(

@@ -1,7 +1,10 @@
 """The MAVLink 2 codec: pymavlink (dialect ``common``) encodes and decodes; nothing else here.
 
-The one exception is the velocity setpoint, framed by :mod:`swarmctl.link.framing`
-into the same bytes pymavlink would give (see :meth:`Encoder.velocity_setpoint`).
+The exceptions: the velocity setpoint, framed by :mod:`swarmctl.link.framing`
+into the same bytes pymavlink would give (see :meth:`Encoder.velocity_setpoint`),
+and TIMESYNC, whose target fields (MAVLink 2 extensions of the current
+common.xml) pymavlink's bundled dialect lacks (:meth:`Encoder.timesync`,
+:func:`timesync_fields`).
 
 One :class:`Encoder` per network numbers and (optionally) signs every outgoing
 packet; one :class:`Decoder` per byte source (a UDP peer or a stream) keeps that
@@ -18,9 +21,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarmctl.link.framing import crc16_mcrf4xx, frame_v2
+from swarmctl.link.framing import crc16_mcrf4xx, frame_payload, frame_v2
 
-__all__ = ["Decoder", "Encoder", "MavMessage", "mavlink"]
+__all__ = ["Decoder", "Encoder", "MavMessage", "mavlink", "timesync_fields"]
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +32,10 @@ MavMessage = Any  # pymavlink's MAVLink_message subclasses are untyped
 _SETPOINT_LOCAL_NED = struct.Struct("<I11fHBBB")  # wire order of SET_POSITION_TARGET_LOCAL_NED
 _SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _SETPOINT_CRC_EXTRA = mavlink.MAVLink_set_position_target_local_ned_message.crc_extra
+# TIMESYNC (111): tc1, ts1 (int64 ns), then the extensions target_system, target_component.
+_TIMESYNC = struct.Struct("<qqBB")
+_TIMESYNC_ID = mavlink.MAVLINK_MSG_ID_TIMESYNC
+_TIMESYNC_CRC_EXTRA = mavlink.MAVLink_timesync_message.crc_extra  # extensions do not change it
 
 # MAVLink signing timestamps count 10 us units since 2015-01-01 00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
@@ -95,6 +102,14 @@ class Encoder:
             time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0,
             type_mask, target_system, target_component, frame,
         )  # fmt: skip
+        return self._frame(_SETPOINT_ID, _SETPOINT_CRC_EXTRA, payload)
+
+    def timesync(self, tc1_ns: int, ts1_ns: int, target_system: int = 0, target_component: int = 0) -> bytes:
+        """TIMESYNC with its target fields (a request: ``tc1_ns = 0``; an answer: our clock)."""
+        payload = _TIMESYNC.pack(tc1_ns, ts1_ns, target_system & 0xFF, target_component & 0xFF)
+        return self._frame(_TIMESYNC_ID, _TIMESYNC_CRC_EXTRA, payload)
+
+    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         mav = self.mav
         seq = mav.seq
         mav.seq = (seq + 1) % 256
@@ -102,11 +117,18 @@ class Encoder:
         if mav.signing.sign_outgoing:
             signing = (mav.signing.secret_key, mav.signing.link_id, mav.signing.timestamp)
             mav.signing.timestamp += 1
-        data = frame_v2(_SETPOINT_ID, _SETPOINT_CRC_EXTRA, payload, seq, mav.srcSystem, mav.srcComponent,
-                        signing)
+        data = frame_v2(msgid, crc_extra, payload, seq, mav.srcSystem, mav.srcComponent, signing)
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(data)
         return data
+
+
+def timesync_fields(msg: MavMessage) -> tuple[int, int, int, int]:
+    """(tc1, ts1, target_system, target_component) of a decoded TIMESYNC; targets 0 when absent."""
+    tc1, ts1, target_system, target_component = _TIMESYNC.unpack_from(
+        frame_payload(bytes(msg.get_msgbuf()), _TIMESYNC.size)
+    )
+    return int(tc1), int(ts1), int(target_system), int(target_component)
 
 
 def _crc_holds(data: bytes, i: int, length: int) -> bool:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import struct
 
-__all__ = ["SIGNING_EPOCH_UNIX_S", "crc16_mcrf4xx", "frame_v2"]
+__all__ = ["SIGNING_EPOCH_UNIX_S", "crc16_mcrf4xx", "frame_payload", "frame_v2"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -72,3 +72,14 @@ def frame_v2(
     key, link_id, timestamp = signing
     tail = bytes((link_id,)) + timestamp.to_bytes(6, "little")
     return framed + tail + hashlib.sha256(key + framed + tail).digest()[:6]
+
+
+def frame_payload(frame: bytes, size: int) -> bytes:
+    """The payload of one MAVLink 1 or 2 frame, zero-padded to at least ``size`` bytes.
+
+    MAVLink 2 drops trailing zero bytes, and extension fields that a dialect does not
+    know are not decoded by it (pymavlink's bundled common.xml lacks TIMESYNC's
+    target_system/target_component): read them from here.
+    """
+    header = 10 if frame[0] == 0xFD else 6
+    return bytes(frame[header : header + frame[1]]).ljust(size, b"\x00")

@@ -6,6 +6,12 @@ network also sends the ground station's 1 Hz heartbeat, numbers and signs
 outgoing packets, matches COMMAND_ACKs to outstanding commands (futures with
 timeout and retries), and flags two kinds of trouble: two sources claiming one
 system id, and a vehicle whose heartbeat names another autopilot than expected.
+
+Time: it asks every vehicle heard for TIMESYNC (10 Hz for the first answers,
+then ``timesync_hz``), answers the vehicles' own TIMESYNC requests, and dates
+each GLOBAL_POSITION_INT by the vehicle's ``time_boot_ms`` through that
+vehicle's :class:`~swarmctl.link.timesync.TimesyncEstimator`; samples not newer
+than the last one kept (duplicates, reordering) are dropped.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from types import TracebackType
 from typing import Any
 
 from swarmctl.link.clock import Clock, WallClock
-from swarmctl.link.codec import Decoder, Encoder, MavMessage, mavlink
+from swarmctl.link.codec import Decoder, Encoder, MavMessage, mavlink, timesync_fields
 from swarmctl.link.transport import Peer, Transport, open_transport
 from swarmctl.link.vehicle import GlobalPosition, SensedRanges, VehicleState
 from swarmctl.urls import Endpoint, parse_url
@@ -39,6 +45,11 @@ _DUPLICATE_WINDOW_S = 3.0
 _RESULT_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 # type_mask bits are "ignore" flags: keep only vx, vy, vz (ignore position, accel, yaw, yaw rate).
 VELOCITY_TYPE_MASK = 0x0DC7
+# TIMESYNC requests: this often until a vehicle has answered a few (or ignored many), so an
+# estimate exists within a second of connecting; then every 1 / timesync_hz.
+_TIMESYNC_FAST_PERIOD_S = 0.1
+_TIMESYNC_FAST_ANSWERS = 8
+_TIMESYNC_FAST_REQUESTS = 30
 
 
 @dataclass(frozen=True)
@@ -100,6 +111,21 @@ def _handle_heartbeat(net: Network, v: VehicleState, msg: MavMessage, src: tuple
 
 
 def _handle_global_position(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    now = net.clock.now()
+    boot_ms = int(msg.time_boot_ms)
+    vehicle_time_s: float | None = None
+    sample_time = now
+    if boot_ms != 0:  # 0: a sender that does not stamp its samples; date them by arrival
+        unwrapped = v.boot_time.unwrap(boot_ms)
+        if unwrapped is None:
+            v.positions_dropped += 1  # not newer than the sample we hold: reordered or repeated
+            return
+        vehicle_time_s, rebooted = unwrapped
+        if rebooted:
+            log.info("vehicle %d: time_boot_ms went back: rebooted, its clock offset is reset", v.system_id)
+            v.timesync.reset()
+        v.timesync.add_arrival(vehicle_time_s, now)
+        sample_time = min(v.timesync.to_controller_time(vehicle_time_s), now)
     hdg = None if msg.hdg == 65535 else msg.hdg / 100.0
     v.global_position = GlobalPosition(
         lat_deg=msg.lat * 1e-7,
@@ -108,8 +134,26 @@ def _handle_global_position(net: Network, v: VehicleState, msg: MavMessage, _: A
         relative_alt_m=msg.relative_alt * 1e-3,
         velocity_ned_m_s=(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
         heading_deg=hdg,
-        time=net.clock.now(),
+        time=now,
+        time_boot_ms=boot_ms or None,
+        vehicle_time_s=vehicle_time_s,
+        sample_time=sample_time,
     )
+
+
+def _handle_timesync(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    tc1, ts1, target_system, target_component = timesync_fields(msg)
+    if tc1 == 0:
+        # A request from the vehicle: answer as PX4 answers one (mavlink_timesync.cpp): tc1 =
+        # our clock in ns, ts1 echoed, addressed to the requester (timesync protocol v2).
+        if target_system in (0, net.system_id):
+            net._answer_timesync(v, ts1, msg.get_srcComponent())
+        return
+    # An answer: v2 answers are addressed to the requester; ArduPilot's (v1) are broadcast.
+    # ts1 must be one of ours for this vehicle (the estimator checks), so a broadcast answer
+    # to another ground station's request is ignored.
+    if target_system in (0, net.system_id) and target_component in (0, net.component_id):
+        v.timesync.add_timesync(tc1, ts1, net.clock.now())
 
 
 def _handle_local_position(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
@@ -196,6 +240,7 @@ _HANDLERS: dict[int, _Handler] = {
     mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: _handle_obstacle_distance,
     mavlink.MAVLINK_MSG_ID_COMMAND_ACK: _handle_command_ack,
     mavlink.MAVLINK_MSG_ID_PARAM_VALUE: _handle_param_value,
+    mavlink.MAVLINK_MSG_ID_TIMESYNC: _handle_timesync,
 }
 
 
@@ -221,9 +266,13 @@ class Network:
         component_id: int = 190,
         signing_key: bytes | None = None,
         heartbeat_hz: float = 1.0,
+        timesync_hz: float = 1.0,
     ) -> None:
         self.clock: Clock = clock or WallClock()
         self.system_id = system_id
+        self.component_id = component_id
+        # TIMESYNC requests per vehicle and second once it has answered a few; 0: none sent.
+        self._timesync_period_s = 1.0 / timesync_hz if timesync_hz > 0.0 else None
         self._encoder = Encoder(system_id, component_id, signing_key)
         self._signing_key = signing_key
         self._heartbeat_period_s = 1.0 / heartbeat_hz
@@ -241,12 +290,15 @@ class Network:
         self._pending: dict[tuple[int, int], _Pending] = {}
         self._command_locks: dict[tuple[int, int], asyncio.Lock] = {}
         self._heartbeat_task: asyncio.Task[None] | None = None
+        self._timesync_task: asyncio.Task[None] | None = None
         self._boot = self.clock.now()
 
     # ------------------------------------------------------------ lifetime
 
     async def __aenter__(self) -> Network:
         self._heartbeat_task = asyncio.create_task(self._heartbeat_loop(), name="gcs-heartbeat")
+        if self._timesync_period_s is not None:
+            self._timesync_task = asyncio.create_task(self._timesync_loop(), name="gcs-timesync")
         return self
 
     async def __aexit__(
@@ -258,11 +310,12 @@ class Network:
         await self.close()
 
     async def close(self) -> None:
-        if self._heartbeat_task is not None:
-            self._heartbeat_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._heartbeat_task
-            self._heartbeat_task = None
+        for task in (self._heartbeat_task, self._timesync_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        self._heartbeat_task = self._timesync_task = None
         for p in self._pending.values():
             if not p.future.done():
                 p.future.cancel()
@@ -380,6 +433,42 @@ class Network:
 
     def time_boot_ms(self) -> int:
         return int((self.clock.now() - self._boot) * 1000) & 0xFFFFFFFF
+
+    # ------------------------------------------------------------ time
+
+    async def _timesync_loop(self) -> None:
+        period_s = self._timesync_period_s
+        assert period_s is not None
+        tick_s = min(_TIMESYNC_FAST_PERIOD_S, period_s)
+        deadline = self.clock.now()
+        while True:
+            now = self.clock.now()
+            for v in list(self.vehicles.values()):
+                # Vehicles only (heard a heartbeat from an autopilot), on the link they are heard on.
+                if v.transport is None or v.last_heartbeat is None:
+                    continue
+                ts = v.timesync
+                fast = ts.samples < _TIMESYNC_FAST_ANSWERS and ts.requests < _TIMESYNC_FAST_REQUESTS
+                wait_s = _TIMESYNC_FAST_PERIOD_S if fast else period_s
+                if ts.last_request_s is None or now - ts.last_request_s >= 0.999 * wait_s:
+                    self.send_timesync_request(v.system_id)
+            deadline = max(deadline + tick_s, now)
+            await self.clock.sleep_until(deadline)
+
+    def send_timesync_request(self, system_id: int) -> bool:
+        """TIMESYNC request (tc1 = 0, ts1 = our clock in ns) addressed to one vehicle."""
+        v = self.vehicles.get(system_id)
+        if v is None or v.transport is None:
+            return False
+        ts1 = v.timesync.request(self.clock.now())
+        self._emit(v.transport, v.peer, self._encoder.timesync(0, ts1, system_id, v.component_id))
+        return True
+
+    def _answer_timesync(self, v: VehicleState, ts1: int, component_id: int) -> None:
+        if v.transport is None:
+            return
+        tc1 = max(1, round(self.clock.now() * 1e9))  # tc1 = 0 would read as a request
+        self._emit(v.transport, v.peer, self._encoder.timesync(tc1, ts1, v.system_id, component_id))
 
     def send_velocity_ned(self, system_id: int, velocity_ned_m_s: Iterable[float]) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED, velocity only (type_mask 0x0DC7), frame LOCAL_NED."""

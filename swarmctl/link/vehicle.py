@@ -4,6 +4,12 @@ Raw telemetry only, in each message's own units converted to SI: positions in
 the vehicle's own frames (GLOBAL_POSITION_INT geodetic, LOCAL_POSITION_NED about
 its EKF origin). Conversion into the swarm's shared frame belongs to the
 controller, which does it for all vehicles at once.
+
+Times: ``GlobalPosition.time`` is when a sample arrived (controller clock);
+``sample_time`` when it was measured, from the vehicle's ``time_boot_ms`` mapped
+through the vehicle's :class:`~swarmctl.link.timesync.TimesyncEstimator`
+(``VehicleState.timesync``). Ages (``position_age_s``) are counted from the
+measurement, so latency counts.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmctl.link.timesync import BootTimeUnwrapper, TimesyncEstimator
 from swarmctl.link.transport import Peer, Transport
 
 __all__ = ["GlobalPosition", "LinkStats", "SensedRanges", "VehicleState"]
@@ -65,6 +72,20 @@ class GlobalPosition:
     velocity_ned_m_s: tuple[float, float, float]
     heading_deg: float | None  # None when the vehicle does not know it
     time: float  # controller clock when received
+    time_boot_ms: int | None = None  # the vehicle's stamp as sent; None: it sent 0 (no stamp)
+    vehicle_time_s: float | None = None  # that stamp unwrapped (2^32 ms wrap), vehicle boot clock
+    # Controller clock when measured: vehicle_time_s mapped through the vehicle's clock
+    # offset, never after ``time``; ``time`` itself when the vehicle does not stamp samples.
+    sample_time: float = math.nan
+
+    def __post_init__(self) -> None:
+        if math.isnan(self.sample_time):
+            self.sample_time = self.time
+
+    @property
+    def latency_s(self) -> float:
+        """How old the sample was when it arrived (0 without a vehicle stamp)."""
+        return self.time - self.sample_time
 
 
 @dataclass
@@ -106,6 +127,15 @@ class VehicleState:
     peer: Peer = None
     duplicate_sources: set[tuple[str, Peer]] = field(default_factory=set)
     autopilot_mismatch: bool = False
+    # The vehicle's clock against the controller's (TIMESYNC, or the arrival fallback).
+    timesync: TimesyncEstimator = field(default_factory=TimesyncEstimator)
+    boot_time: BootTimeUnwrapper = field(default_factory=BootTimeUnwrapper)
+    positions_dropped: int = 0  # GLOBAL_POSITION_INT not newer than the last one kept
+
+    @property
+    def rtt_s(self) -> float | None:
+        """Round trip of the newest TIMESYNC exchange (s); None if the vehicle never answered."""
+        return self.timesync.rtt_s
 
     @property
     def armed(self) -> bool:
@@ -120,5 +150,6 @@ class VehicleState:
         return math.inf if self.last_heartbeat is None else now - self.last_heartbeat
 
     def position_age_s(self, now: float) -> float:
+        """Age of the newest position sample: ``now`` minus when it was measured (inf: none yet)."""
         gp = self.global_position
-        return math.inf if gp is None else now - gp.time
+        return math.inf if gp is None else now - gp.sample_time

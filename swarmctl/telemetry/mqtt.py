@@ -336,6 +336,8 @@ def vehicle_payload(v: VehicleSnapshot, time_s: float) -> str:
         "neighbour_count": v.neighbour_count,
         "link_quality": v.link_quality,
         "heartbeat_age_s": v.heartbeat_age_s,
+        "telemetry_age_s": v.telemetry_age_s,
+        "rtt_s": v.rtt_s,
         "stale": v.stale,
         "lost": v.lost,
         "crashed": v.crashed,

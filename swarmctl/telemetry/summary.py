@@ -6,7 +6,8 @@ is a nearest-neighbour query over the flying vehicles) and
 crashed and lost vehicles (flags are sticky: a vehicle lost once is reported
 lost, with when), mean compactness, the minimum separation between flying
 vehicles, the pairs that came closer than ``conflict_distance_m`` (the mission's
-failsafe.min_separation_m), duration, waypoints reached and, when given, the
+failsafe.min_separation_m), duration, waypoints reached, per vehicle the median
+and maximum telemetry age and TIMESYNC round trip and, when given, the
 control loop's tick timing. The controller may pass its own per-tick figures (it
 sees every tick; the accumulator may see fewer).
 """
@@ -43,6 +44,12 @@ class VehicleOutcome:
     first_lost_s: float | None = None     # elapsed time when first reported lost
     first_crash_s: float | None = None
     note: str = ""                        # e.g. a phase failure reason from the controller
+    # Age of the newest position measurement and TIMESYNC round trip over the snapshots
+    # (None: never known, e.g. a vehicle that never sent a position or answered TIMESYNC)
+    telemetry_age_median_s: float | None = None
+    telemetry_age_max_s: float | None = None
+    rtt_median_s: float | None = None
+    rtt_max_s: float | None = None
 
     @property
     def outcome(self) -> str:
@@ -121,6 +128,10 @@ class FlightSummary:
                     "first_lost_s": v.first_lost_s,
                     "first_crash_s": v.first_crash_s,
                     "note": v.note,
+                    "telemetry_age_median_s": v.telemetry_age_median_s,
+                    "telemetry_age_max_s": v.telemetry_age_max_s,
+                    "rtt_median_s": v.rtt_median_s,
+                    "rtt_max_s": v.rtt_max_s,
                 }
                 for v in self.vehicles
             ],
@@ -164,6 +175,7 @@ class FlightSummary:
         others = [v for v in self.vehicles if not v.arrived or v.crashed or v.lost or v.note]
         lines += [f"  {v.vehicle_id}: {v.outcome}, ended in {v.final_phase}"
                   + (f" ({v.note})" if v.note else "") for v in others]
+        lines += _link_lines(self.vehicles)
         t = self.timing
         if t:
             def ms(key: str) -> str:
@@ -175,6 +187,53 @@ class FlightSummary:
         lines += [f"  note: {note}" for note in self.notes]
         lines += [f"  log error: {e}" for e in self.log_errors]
         return "\n".join(lines)
+
+
+def _link_lines(vehicles: tuple[VehicleOutcome, ...]) -> list[str]:
+    """Swarm-wide telemetry age and round trip: the median vehicle's median, the worst vehicle."""
+    lines = []
+    for label, median_of, max_of, unit in (
+        ("telemetry age", "telemetry_age_median_s", "telemetry_age_max_s", "s"),
+        ("TIMESYNC round trip", "rtt_median_s", "rtt_max_s", "ms"),
+    ):
+        known = [v for v in vehicles if getattr(v, median_of) is not None]
+        if not known:
+            continue
+        scale, digits = (1000.0, 0) if unit == "ms" else (1.0, 2)
+        median = float(np.median([getattr(v, median_of) for v in known]))
+        worst = max(known, key=lambda v: getattr(v, max_of))
+        lines.append(f"  {label}: median {scale * median:.{digits}f} {unit}, max "
+                     f"{scale * getattr(worst, max_of):.{digits}f} {unit} ({worst.vehicle_id})")
+    return lines
+
+
+class _Spread:
+    """Median and max of a long series in bounded memory: every ``stride``-th value is kept,
+    the stride doubling whenever ``cap`` values are held (an even thinning in time)."""
+
+    def __init__(self, cap: int = 1024) -> None:
+        self.cap = cap
+        self.kept: list[float] = []
+        self.stride = 1
+        self.seen = 0
+        self.max = -math.inf
+
+    def add(self, value: float | None) -> None:
+        if value is None or not math.isfinite(value):
+            return
+        self.max = max(self.max, value)
+        if self.seen % self.stride == 0:
+            self.kept.append(value)
+            if len(self.kept) >= self.cap:
+                self.kept = self.kept[::2]
+                self.stride *= 2
+        self.seen += 1
+
+    def median(self) -> float | None:
+        return float(np.median(self.kept)) if self.kept else None
+
+    def maximum(self) -> float | None:
+        return self.max if self.kept else None
 
 
 class SummaryAccumulator:
@@ -194,6 +253,8 @@ class SummaryAccumulator:
         self._compactness_count = 0
         self._min_separation_m = math.inf
         self._max_waypoint = 0
+        self._age: dict[str, _Spread] = {}
+        self._rtt: dict[str, _Spread] = {}
 
     def observe(self, snap: SwarmSnapshot) -> None:
         self.latest = snap
@@ -204,6 +265,10 @@ class SummaryAccumulator:
                 self._crashed.setdefault(v.vehicle_id, snap.elapsed_s)
             if v.lost:
                 self._lost.setdefault(v.vehicle_id, snap.elapsed_s)
+            if v.telemetry_age_s is not None:
+                self._age.setdefault(v.vehicle_id, _Spread()).add(v.telemetry_age_s)
+            if v.rtt_s is not None:
+                self._rtt.setdefault(v.vehicle_id, _Spread()).add(v.rtt_s)
         flying = [v for v in snap.vehicles if _flying(v)]
         if len(flying) >= 2:
             if math.isfinite(snap.compactness_m):
@@ -239,6 +304,7 @@ class SummaryAccumulator:
         last = self.latest
         vehicles = last.vehicles if last is not None else ()
         vnotes = vehicle_notes or {}
+        none = _Spread()
         outcomes = tuple(
             VehicleOutcome(
                 vehicle_id=v.vehicle_id,
@@ -251,6 +317,10 @@ class SummaryAccumulator:
                 first_lost_s=self._lost.get(v.vehicle_id),
                 first_crash_s=self._crashed.get(v.vehicle_id),
                 note=vnotes.get(v.vehicle_id, ""),
+                telemetry_age_median_s=self._age.get(v.vehicle_id, none).median(),
+                telemetry_age_max_s=self._age.get(v.vehicle_id, none).maximum(),
+                rtt_median_s=self._rtt.get(v.vehicle_id, none).median(),
+                rtt_max_s=self._rtt.get(v.vehicle_id, none).maximum(),
             )
             for v in vehicles
         )

@@ -1,7 +1,8 @@
 """The live terminal view of a flight, rendering :class:`~swarmctl.state.SwarmSnapshot`.
 
 On a terminal: a fixed-width table redrawn in place (rich ``Live``) (per vehicle: phase, mode, position,
-altitude, speed, neighbours, link quality, heartbeat age, flags; swarm:
+altitude, speed, neighbours, link quality, heartbeat age, telemetry age (of the
+newest position measurement), TIMESYNC round trip, flags; swarm:
 elapsed, phase, waypoint, compactness, counts). Vehicles in trouble (crashed,
 lost, stale) are listed first, and rows are capped to the terminal height so
 250 vehicles stay readable and cheap. When stdout is not a terminal (CI, a pipe,
@@ -14,6 +15,7 @@ at most ``refresh_hz`` (by snapshot time), so the control loop can call it every
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass
 from types import TracebackType
@@ -78,7 +80,8 @@ _COLUMNS = (
     _Column("phase", 7, False, 8), _Column("mode", 8, False, 5), _Column("arm", 3, False, 1),
     _Column("north m", 7, True, 6), _Column("east m", 7, True, 6), _Column("alt m", 5, True, 7),
     _Column("m/s", 4, True, 5), _Column("nbrs", 4, True, 3), _Column("link", 4, True, 4),
-    _Column("hb s", 4, True, 2), _Column("flags", 5, False, 9),
+    _Column("hb s", 4, True, 2), _Column("age s", 5, True, 4), _Column("rtt ms", 6, True, 2),
+    _Column("flags", 5, False, 9),
 )
 
 
@@ -86,11 +89,20 @@ def _m(x: float) -> str:
     return f"{round(x, 1) + 0.0:.1f}"  # + 0.0 turns -0.0 into 0.0
 
 
+def _age(age_s: float | None) -> str:
+    return "-" if age_s is None or not math.isfinite(age_s) else f"{age_s:.2f}"
+
+
+def _rtt(rtt_s: float | None) -> str:
+    return "-" if rtt_s is None or not math.isfinite(rtt_s) else f"{1000 * rtt_s:.0f}"
+
+
 def _cells(v: VehicleSnapshot) -> tuple[str, ...]:
     n, e, d = v.position_ned_m
     return (v.vehicle_id, str(v.system_id), v.phase, v.mode, "yes" if v.armed else "no",
             _m(n), _m(e), _m(-d), _m(v.speed_m_s), str(v.neighbour_count),
-            f"{100 * v.link_quality:.0f}%", _m(v.heartbeat_age_s), vehicle_flags(v))
+            f"{100 * v.link_quality:.0f}%", _m(v.heartbeat_age_s), _age(v.telemetry_age_s),
+            _rtt(v.rtt_s), vehicle_flags(v))
 
 
 def _layout(rows: list[tuple[str, ...]], width: int | None) -> list[tuple[int, int, bool]]:
@@ -115,7 +127,7 @@ def render(snap: SwarmSnapshot, mission_name: str = "", max_rows: int = 40,
     Plain formatted lines in one Text, not a rich Table: a Table measures every cell
     and costs about 1 ms per row to draw, which would stall the control loop. On a
     terminal narrower than the full table, the least useful columns are left out
-    (system id, armed, heartbeat age, neighbours, ...), never the flags.
+    (system id, armed, heartbeat age, round trip, neighbours, ...), never the flags.
     """
     ordered = sorted(snap.vehicles, key=lambda v: (_trouble_rank(v), v.system_id))
     shown = ordered[:max_rows]

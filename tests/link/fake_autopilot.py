@@ -151,7 +151,7 @@ class FakeAutopilot(FakeVehicle):
                     vn, ve, vd = self.velocity_ned
                     self.send(
                         mavlink.MAVLink_global_position_int_message(
-                            k, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                            int(self.boot_s() * 1000), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
                             int(self.up_m * 1000), int(vn * 100), int(ve * 100), int(vd * 100), 65535,
                         )
                     )  # fmt: skip

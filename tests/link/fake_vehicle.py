@@ -2,17 +2,21 @@
 
 It sends what a test tells it to (heartbeats, positions, garbage), records what
 it receives, and answers COMMAND_LONG through a policy function so tests can
-deny, drop or delay acknowledgements.
+deny, drop or delay acknowledgements. With ``answer_timesync`` it answers
+TIMESYNC requests as PX4 does, from a boot clock ``boot_s()`` of its own.
 """
 
 from __future__ import annotations
 
 import asyncio
+import struct
 import time
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from swarmctl.link.framing import frame_v2
 
 AckPolicy = Callable[[Any], int | None]  # COMMAND_LONG -> MAV_RESULT, or None = stay silent
 
@@ -57,6 +61,12 @@ class FakeVehicle:
         self.custom_mode = 0
         self.base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         self._transport: asyncio.DatagramTransport | None = None
+        self.answer_timesync = False
+        self.booted_at = time.monotonic()  # boot_s() counts from here
+
+    def boot_s(self) -> float:
+        """The fake's boot clock (s)."""
+        return time.monotonic() - self.booted_at
 
     async def start(self) -> FakeVehicle:
         loop = asyncio.get_running_loop()
@@ -90,18 +100,30 @@ class FakeVehicle:
             )
         )  # fmt: skip
 
-    def global_position(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+    def global_position(self, lat_deg: float, lon_deg: float, alt_m: float, time_boot_ms: int = 0) -> None:
+        """GLOBAL_POSITION_INT stamped ``time_boot_ms`` (0: unstamped, as the fakes always were)."""
         self.send(
             mavlink.MAVLink_global_position_int_message(
-                0, int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000), 0, 100, -200, 0, 9000
+                time_boot_ms, int(lat_deg * 1e7), int(lon_deg * 1e7), int(alt_m * 1000), 0, 100, -200, 0, 9000
             )
         )
+
+    def timesync(self, tc1_ns: int, ts1_ns: int, target_system: int = 0, target_component: int = 0) -> None:
+        """TIMESYNC with the v2 target fields (pymavlink's bundled dialect has only tc1, ts1)."""
+        payload = struct.pack("<qqBB", tc1_ns, ts1_ns, target_system, target_component)
+        seq = self.mav.seq
+        self.mav.seq = (seq + 1) % 256
+        crc_extra = mavlink.MAVLink_timesync_message.crc_extra
+        self.send_raw(frame_v2(mavlink.MAVLINK_MSG_ID_TIMESYNC, crc_extra, payload, seq, self.system_id, 1))
 
     def _on_datagram(self, data: bytes) -> None:
         for msg in self.rx.parse_buffer(data) or []:
             if msg.get_type() == "BAD_DATA":
                 continue
             self.received.append(msg)
+            if msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and self.answer_timesync:
+                tc1 = round(self.boot_s() * 1e9)
+                self.timesync(tc1, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent())
             if msg.get_type() == "COMMAND_LONG" and msg.target_system == self.system_id:
                 self.commands.append(msg)
                 result = self.ack_policy(msg)

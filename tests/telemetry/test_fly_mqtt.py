@@ -84,9 +84,16 @@ async def test_fly_publishes_telemetry_and_lands_on_an_mqtt_command(
     for n in range(1, VEHICLES + 1):
         states = seen[f"{PREFIX}/vehicles/v{n}/state"]
         assert any(s["phase"] == "flocking" and s["armed"] for s in states)
+        # the SITL answers TIMESYNC: a round trip, and positions measured a moment ago
+        flying = [s for s in states if s["phase"] == "flocking"]
+        assert all(s["rtt_s"] is not None and 0.0 <= s["rtt_s"] < 0.5 for s in flying)
+        assert all(0.0 <= s["telemetry_age_s"] < 1.0 for s in flying)
         assert -states[-1]["position_ned_m"][2] < 1.0, "landed at the end"
     result = json.loads(summary.read_text())
     assert result["arrived_count"] == 0 and not result["success"]
+    for v in result["vehicles"]:
+        assert 0.0 <= v["telemetry_age_median_s"] <= v["telemetry_age_max_s"]
+        assert 0.0 <= v["rtt_median_s"] <= v["rtt_max_s"]
     assert any("land" in note for note in result["notes"]), result["notes"]
     assert "arrived 0/3" in out.decode()
     assert list((tmp_path / "logs").glob("mqtt-ops-*.tlog"))

@@ -33,7 +33,8 @@ def snapshot(t: float, compactness: float = 5.0) -> SwarmSnapshot:
         VehicleSnapshot(vehicle_id=vid, system_id=i + 1, phase="flock", mode="OFFBOARD",
                         armed=True, position_ned_m=(float(i), 2.0 * t, -10.0),
                         velocity_ned_m_s=(0.0, 2.0, 0.0), neighbour_count=1,
-                        stale=(i == 1 and t > 0.9))
+                        stale=(i == 1 and t > 0.9),
+                        telemetry_age_s=0.25 if i == 0 else None, rtt_s=0.5 if i == 0 else None)
         for i, vid in enumerate(IDS)
     )
     return SwarmSnapshot(time_s=t, elapsed_s=t, vehicles=vehicles, compactness_m=compactness,
@@ -105,6 +106,9 @@ async def test_publishes_swarm_and_vehicle_state_at_the_configured_rate(
     assert v["position_ned_m"] == [0.0, 2.0, -10.0]
     assert v["speed_m_s"] == pytest.approx(2.0)
     assert v["mode"] == "OFFBOARD" and v["time_s"] == pytest.approx(1.0)
+    assert v["telemetry_age_s"] == 0.25 and v["rtt_s"] == 0.5
+    v2 = rec.payloads(f"{PREFIX}/vehicles/px4-2/state")[-1]
+    assert v2["telemetry_age_s"] is None and v2["rtt_s"] is None  # unknown: null
     everyone = rec.payloads(f"{PREFIX}/swarm/vehicles")
     assert [e["time_s"] for e in everyone] == [0.0, 0.5, 1.0]
     assert everyone[2]["vehicles"][1] == rec.payloads(f"{PREFIX}/vehicles/px4-2/state")[2]

@@ -17,12 +17,14 @@ from swarmctl.telemetry.summary import SummaryAccumulator
 from swarmctl.telemetry.view import SwarmView, plain_line, render
 
 
-def vehicle(i: int, *, north: float = 0.0, phase: str = "flock", **flags: bool) -> VehicleSnapshot:
+def vehicle(i: int, *, north: float = 0.0, phase: str = "flock", age: float | None = 0.25,
+            rtt: float | None = 0.48, **flags: bool) -> VehicleSnapshot:
     return VehicleSnapshot(vehicle_id=f"px4-{i}", system_id=i, phase=phase, mode="OFFBOARD",
                            armed=flags.pop("armed", True),
                            position_ned_m=(north, 3.0 * i, -10.0),
                            velocity_ned_m_s=(3.0, 4.0, 0.0), neighbour_count=2,
-                           link_quality=0.97, heartbeat_age_s=0.2, **flags)
+                           link_quality=0.97, heartbeat_age_s=0.2, telemetry_age_s=age,
+                           rtt_s=rtt, **flags)
 
 
 def swarm(t: float, vehicles: tuple[VehicleSnapshot, ...], *, wp: int = 0,
@@ -51,8 +53,16 @@ def test_render_shows_every_column_and_puts_trouble_first() -> None:
     rows = [ln for ln in lines if ln.startswith("px4-")]
     assert [r.split()[0] for r in rows] == ["px4-3", "px4-2", "px4-1"]
     first = rows[2].split()
-    # px4-1: north 0.0, east 3.0, alt 10.0, speed 5.0, 2 neighbours, 97 % link
-    assert first[5:11] == ["0.0", "3.0", "10.0", "5.0", "2", "97%"]
+    # px4-1: north 0.0, east 3.0, alt 10.0, speed 5.0, 2 neighbours, 97 % link, heartbeat
+    # 0.2 s old, newest position measured 0.25 s ago, TIMESYNC round trip 480 ms
+    assert first[5:14] == ["0.0", "3.0", "10.0", "5.0", "2", "97%", "0.2", "0.25", "480"]
+    assert "age s" in lines[1] and "rtt ms" in lines[1]
+
+
+def test_render_shows_unknown_age_and_round_trip_as_dashes() -> None:
+    out = text_of(render(swarm(1.0, (vehicle(1, age=None, rtt=None),))))
+    row = next(ln for ln in out.splitlines() if ln.startswith("px4-1")).split()
+    assert row[11:14] == ["0.2", "-", "-"]
 
 
 def test_render_drops_the_least_useful_columns_on_a_narrow_terminal() -> None:
@@ -62,6 +72,7 @@ def test_render_drops_the_least_useful_columns_on_a_narrow_terminal() -> None:
     assert "sys" in wide[1] and "hb s" in wide[1]
     titles = narrow[1].split()
     assert "sys" not in titles and "hb" not in titles and "arm" not in titles
+    assert "rtt" not in titles  # the round trip goes before the telemetry age
     assert titles[0] == "vehicle" and titles[-1] == "flags"
     assert all(len(line) <= 60 for line in narrow[1:])
     assert narrow[2].split()[-1] == "lost"
@@ -113,7 +124,8 @@ def test_plain_line_without_waypoints() -> None:
 
 def test_summary_counts_arrivals_crashes_losses_and_figures(tmp_path: Path) -> None:
     acc = SummaryAccumulator("demo", datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC))
-    acc.observe(swarm(0.0, (vehicle(1), vehicle(2), vehicle(3)), compactness=4.0))
+    acc.observe(swarm(0.0, (vehicle(1, age=0.2, rtt=0.4), vehicle(2), vehicle(3, age=None, rtt=None)),
+                      compactness=4.0))
     # px4-2 comes within 1.2 m of px4-1 (at east 3.0) while px4-3 is lost
     close = VehicleSnapshot("px4-2", 2, "flock", "OFFBOARD", True, (0.0, 4.2, -10.0),
                             (0.0, 0.0, 0.0))
@@ -137,11 +149,20 @@ def test_summary_counts_arrivals_crashes_losses_and_figures(tmp_path: Path) -> N
     assert d["vehicles"][2]["outcome"] == "lost"
     assert d["vehicles"][2]["note"] == "telemetry 5.0 s old"
     assert d["timing"]["jitter_p99_s"] == 0.0021
+    # telemetry age and round trip per vehicle (px4-1: 0.2 s then 0.25 s twice, round trips
+    # 0.4 s then 0.48 s twice); px4-3 unknown at first, then known while lost
+    assert d["vehicles"][0]["telemetry_age_median_s"] == 0.25
+    assert d["vehicles"][0]["telemetry_age_max_s"] == 0.25
+    assert d["vehicles"][0]["rtt_median_s"] == 0.48 and d["vehicles"][0]["rtt_max_s"] == 0.48
+    assert d["vehicles"][2]["telemetry_age_median_s"] == 0.25
+    assert s.vehicles[0].rtt_median_s == pytest.approx(0.48)
 
     text = s.text()
     assert "arrived 1/3, crashed 1 (px4-2), lost 1 (px4-3)" in text
     assert "mean compactness 5.0 m, min separation 1.20 m" in text
     assert "jitter p50 0.40 ms, p99 2.10 ms" in text
+    assert "telemetry age: median 0.25 s, max 0.25 s (px4-1)" in text
+    assert "TIMESYNC round trip: median 480 ms, max 480 ms (px4-1)" in text
     assert "px4-3: lost, ended in hold (telemetry 5.0 s old)" in text
 
 
