@@ -1,0 +1,106 @@
+"""Benchmark of swarmctl.guard.guard: median time per tick, with the estimator step.
+
+One tick is what the controller does between the law and the setpoints: predict each
+vehicle's position from its last sample (constant velocity, ``positions + velocities *
+age``), then guard the law's commands. Cases: a random 2-D flock of N = 10, 50, 250
+vehicles (a jittered 5 m lattice flying one way at about 3 m/s, commands near the
+velocities) among 40 obstacle points, default parameters (2 m separation, 0.15 s delay)
+with a GuardState; the same at N = 250 with a 1 s delay; a batch of 200 episodes x 10
+vehicles. Prints a table (median, and the share of vehicles the guard changed)
+and optionally writes JSON.
+
+    python -m bench.bench_guard [--repeat 9] [--json bench/results/guard.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import math
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from swarmctl.guard import GuardParams, GuardResult, GuardState, guard
+
+SPACING_M = 6.0     # lattice spacing of the flock (nearest neighbours 4-8 m apart)
+OBSTACLES = 40
+TARGET_MS = 1.0     # the target at 250 vehicles
+
+
+def flock(n: int, rng: np.random.Generator, batch: int | None = None) -> dict[str, np.ndarray]:
+    """A flock on a jittered square lattice, flying one way at about 3 m/s, among obstacle points."""
+    lead = (n,) if batch is None else (batch, n)
+    side = math.ceil(math.sqrt(n))
+    lattice = np.array([(i % side, i // side) for i in range(n)], float) * SPACING_M
+    pos = lattice + rng.uniform(-1.0, 1.0, size=(*lead, 2))
+    heading = np.array([math.cos(0.6), math.sin(0.6)])
+    vel = 3.0 * heading + rng.normal(0.0, 0.5, size=(*lead, 2))
+    cmd = vel + rng.normal(0.0, 0.5, size=vel.shape)
+    obstacles = rng.uniform(-10.0, side * SPACING_M + 10.0, size=(OBSTACLES, 2))
+    age = rng.uniform(0.05, 0.3, size=lead)
+    return {"pos": pos, "vel": vel, "cmd": cmd, "obstacles": obstacles, "age": age}
+
+
+def tick(case: dict[str, np.ndarray], params: GuardParams, state: GuardState | None) -> GuardResult:
+    age = case["age"]
+    predicted = case["pos"] + case["vel"] * age[..., None]
+    # GNSS noise plus speed x the error of the age estimate (20 ms)
+    uncertainty = 0.3 + np.sqrt(np.einsum("...d,...d->...", case["vel"], case["vel"])) * 0.02
+    return guard(predicted, case["vel"], case["cmd"], params, uncertainty_m=uncertainty,
+                 obstacles=case["obstacles"], state=state)
+
+
+def median_s(fn: Callable[[], object], repeat: int) -> float:
+    fn()  # warm up
+    times = []
+    for _ in range(repeat):
+        inner = 1
+        while True:
+            t0 = time.perf_counter()
+            for _ in range(inner):
+                fn()
+            dt = time.perf_counter() - t0
+            if dt > 0.05 or inner >= 64:
+                break
+            inner *= 4
+        times.append(dt / inner)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=9)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    rows: list[dict[str, object]] = []
+    cases: list[tuple[str, dict[str, np.ndarray], GuardParams]] = []
+    for n in (10, 50, 250):
+        cases.append((f"N={n}", flock(n, rng), GuardParams(min_separation_m=2.0)))
+    cases.append(("N=250, delay 1 s", flock(250, rng), GuardParams(min_separation_m=2.0, delay_s=1.0)))
+    cases.append(("batch 200 x N=10", flock(10, rng, batch=200), GuardParams(min_separation_m=2.0)))
+
+    for name, case, params in cases:
+        state = GuardState()
+        sec = median_s(functools.partial(tick, case, params, state), args.repeat)
+        changed = float(tick(case, params, None).intervened.mean())
+        rows.append({"case": name, "ms": sec * 1e3, "changed": changed})
+
+    print(f"{'case':<20} {'median ms/tick':>15} {'changed':>8}")
+    for r in rows:
+        print(f"{r['case']:<20} {r['ms']:>15.3f} {r['changed']:>8.0%}")
+    at_250 = next(r for r in rows if r["case"] == "N=250")
+    ok = float(at_250["ms"]) < TARGET_MS  # type: ignore[arg-type]
+    print(f"target: < {TARGET_MS:g} ms at N=250: {'met' if ok else 'NOT met'}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
