@@ -112,6 +112,27 @@ def _cells(args: argparse.Namespace) -> list[Cell]:
     return cells
 
 
+def _degradation(spec: ExperimentSpec) -> str:
+    """One line saying what the controller sees and does differently, or ''."""
+    parts: list[str] = []
+    link = spec.link
+    if link.enabled:
+        way = "both ways" if link.commands else "telemetry only"
+        parts.append(
+            f"link {link.latency_ms:g} ms + U(0, {link.jitter_ms:g}) ms, loss {link.loss:g} ({way})"
+        )
+    if spec.sensing.enabled:
+        parts.append(
+            f"position noise {spec.sensing.gps_noise_m:g} {spec.units}, "
+            f"correlation {spec.sensing.gps_correlation_s:g} s"
+        )
+    if spec.guard.enabled:
+        g = spec.guard
+        sep = g.min_separation_m if g.min_separation_m is not None else spec.procedure.collision_distance
+        parts.append(f"guard {sep:g} {spec.units}")
+    return "; ".join(parts)
+
+
 def _print_summary(result: ExperimentResult) -> None:
     from rich import box
     from rich.console import Console
@@ -123,22 +144,35 @@ def _print_summary(result: ExperimentResult) -> None:
         title=f"{spec.name}: {spec.episodes} episodes, seed {spec.seed}, {spec.drones} drones"
         + (" (capped episodes excluded)" if exclude else ""),
         box=box.SIMPLE_HEAD,
-        caption=f"compactness: mean ± 95% CI ({spec.units}); crashed: counted episodes; all: every episode",
+        caption=f"compactness: mean ± 95% CI ({spec.units}); crashed: counted episodes; all: every episode; "
+        f"drone: drone-drone crashes, every episode; min sep: closest two drones came ({spec.units})"
+        + ("; guard: drone-updates it changed" if spec.guard.enabled else ""),
     )
-    for col in ("cell", "compactness", "sd", "crashed", "all", "arrived", "capped"):
+    degraded = _degradation(spec)
+    if degraded:
+        table.title = f"{table.title}\n{degraded}"
+    columns = ["cell", "compactness", "sd", "crashed", "all", "drone", "arrived", "capped", "min sep"]
+    if spec.guard.enabled:
+        columns.append("guard")
+    for col in columns:
         table.add_column(col, justify="left" if col == "cell" else "right", no_wrap=True)
     for c in result.cells:
         s = c.summary
         lo, hi = s.compactness_ci95
-        table.add_row(
+        row = [
             c.label,
             f"{s.compactness_mean:.2f} ± {(hi - lo) / 2:.2f}",
             f"{s.compactness_sd:.2f}",
             str(s.crashed),
             str(s.crashed_all),
+            str(s.crashed_drone_all),
             str(s.arrived),
             f"{s.capped}/{s.episodes}",
-        )
+            f"{s.min_separation:.2f}" if math.isfinite(s.min_separation) else "-",
+        ]
+        if spec.guard.enabled:
+            row.append(str(s.guard_interventions))
+        table.add_row(*row)
     # Not a terminal (a pipe, a log): wide enough that the table never wraps.
     console = Console() if sys.stdout.isatty() else Console(width=140)
     console.print(table)

@@ -17,10 +17,19 @@ Speed: finished episodes leave the batch, and the law sees only the obstacle poi
 that can matter. A cKDTree over every episode's points (episodes kept apart on a
 third axis) is queried with a margin; the candidate set is refreshed once any drone
 has moved more than the margin since, so it is exact, not an approximation.
+
+With a ``link``, ``sensing`` or ``guard`` section on (``spec.degraded``), the law sees
+what the ground controller would (``swarmctl.experiment.sensing``): every drone's
+delayed, lossy, noisy samples; its commands pass the separation guard
+(``swarmctl.guard``) if enabled, and reach the drones through the link. The obstacle
+candidates then cover both the true and the observed positions, so culling stays
+exact. With every such option off, an update is exactly the code path it was before
+they existed.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -30,8 +39,10 @@ from scipy.spatial import cKDTree
 
 from swarmctl.experiment.metrics import EpisodeResult, mean_pairwise_distance
 from swarmctl.experiment.scenario import episode_setup
+from swarmctl.experiment.sensing import CommandLink, Observation, ObservedSwarm, link_generators
 from swarmctl.experiment.spec import ExperimentSpec
 from swarmctl.flocking import RULES, FlockOutput, Scheme, compute
+from swarmctl.guard import GuardParams, GuardState, guard
 from swarmctl.sim.dynamics import DynamicsBackend, KinematicState, make_dynamics
 from swarmctl.sim.world import ObstacleField, WorldEdges, arrivals, drone_collisions
 from swarmctl.trace import Trace
@@ -43,6 +54,7 @@ BoolArray = NDArray[np.bool_]
 
 _FAR = 1.0e9  # padding for absent obstacle points: beyond every range, finite when squared
 _EPISODE_GAP = 1.0e7  # third-axis spacing that keeps episodes apart in the shared tree
+_PARK = 1.0e9  # the guard's parking spacing for drones that are not flying
 
 
 class _Candidates:
@@ -163,6 +175,157 @@ def _backend(spec: ExperimentSpec, scheme: Scheme) -> tuple[DynamicsBackend, boo
     return make_dynamics("ideal", order=order), order == "move_first"
 
 
+@functools.lru_cache(maxsize=8)
+def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    i, j = np.triu_indices(n, 1)
+    return i, j
+
+
+def min_separation(positions: FloatArray, active: BoolArray) -> FloatArray:
+    """(B, N, D), (B, N) -> (B,): the smallest distance (x, y) between two active drones; inf if < 2."""
+    i, j = _pairs(positions.shape[-2])
+    x, y = positions[..., 0], positions[..., 1]
+    dx = x[..., i] - x[..., j]
+    dy = y[..., i] - y[..., j]
+    d2 = np.where(active[..., i] & active[..., j], dx * dx + dy * dy, np.inf)
+    out: FloatArray = np.sqrt(d2.min(axis=-1, initial=np.inf))
+    return out
+
+
+class _GuardStep:
+    """The separation guard between the law and the link, for a batch of episodes.
+
+    The guard sees the controller's view latency-compensated: each held sample moved on
+    at its observed velocity for its age. Uncertainty = age x observed speed + what a
+    drone braking or accelerating at ``max_decel_m_s2`` can add in that time
+    (a age^2 / 2) + the position noise's sigma. Delay = the command's way to the drone
+    (latency + jitter, when commands cross the link) + one update + the multicopter's
+    velocity time constant, unless ``guard.delay_s`` says otherwise.
+
+    A drone is guarded from the first update it is clear of every other by the
+    guard's margin (``_engage``); until then the guard sees it as a moving obstacle.
+
+    The guard is called on the whole original batch every update, finished episodes
+    and drones that left parked far away as inactive, so its hysteresis state keeps
+    its keys (flat drone index, obstacle row). (The guard sizes its edge search over
+    the whole batch, so round-off can still depend on the batch: the runner fixes the
+    chunking of guarded runs, ``GUARD_CHUNK``.) With ``guard.obstacles`` every episode's obstacle
+    points are passed, each episode lifted to its own height on an extra axis (drones
+    and points of one episode share it exactly, so distances within an episode are
+    the plane's, bit for bit, and episodes never see each other's points).
+    """
+
+    def __init__(self, spec: ExperimentSpec, shape: tuple[int, int, int], points: FloatArray | None) -> None:
+        g = spec.guard
+        dyn = spec.dynamics
+        link = spec.link
+        if g.delay_s is not None:
+            delay = g.delay_s
+        else:
+            delay = dyn.dt + (dyn.time_constant_s if dyn.backend == "multicopter" else 0.0)
+            if link.enabled and link.commands:
+                delay += (link.latency_ms + link.jitter_ms) / 1000.0
+        self.params = GuardParams(
+            min_separation_m=g.min_separation_m
+            if g.min_separation_m is not None
+            else spec.procedure.collision_distance,
+            max_decel_m_s2=g.max_decel_m_s2,
+            delay_s=delay,
+            max_speed_m_s=spec.flocking.max_speed + float(np.hypot(*dyn.wind)),
+            hysteresis_m=g.hysteresis_m,
+        )
+        self.sigma = spec.sensing.gps_noise_m if spec.sensing.enabled else 0.0
+        self.state = GuardState()
+        b, n, _ = shape
+        self.shape = shape
+        self.engaged = np.zeros((b, n), dtype=bool)
+        # Parking places for drones not flying: far from everything and from each other.
+        self.park = np.zeros(shape)
+        self.park[..., 1] = _PARK * (1.0 + np.arange(b * n, dtype=np.float64).reshape(b, n))
+        self.lift: FloatArray | None = None
+        self.obstacle_points: FloatArray | None = None
+        if g.obstacles and points is not None:
+            self.lift = (np.arange(b, dtype=np.float64) * _EPISODE_GAP)[:, None, None] * np.ones((b, n, 1))
+            k = points.shape[1]
+            pts = np.where(points < _FAR / 2, points, np.nan)
+            z = np.repeat(np.arange(b, dtype=np.float64) * _EPISODE_GAP, k)[:, None]
+            self.obstacle_points = np.column_stack([pts.reshape(b * k, 2), z])
+
+    @staticmethod
+    def predict(obs: Observation) -> FloatArray:
+        out: FloatArray = obs.position + obs.velocity * obs.age_s[..., None]
+        return out
+
+    def __call__(
+        self,
+        live: NDArray[np.intp],
+        obs: Observation,
+        predicted: FloatArray,
+        command: FloatArray,
+        active: BoolArray,
+    ) -> tuple[FloatArray, NDArray[np.int64]]:
+        """(guarded commands, interventions per episode) for the live rows."""
+        speed = np.sqrt(np.einsum("...d,...d->...", obs.velocity, obs.velocity))
+        age = obs.age_s
+        a = self.params.max_decel_m_s2
+        unc = age * speed + 0.5 * a * age * age + self.sigma
+        b, n, d = self.shape
+        where = active[..., None]
+        pos = self.park.copy()
+        pos[live] = np.where(where, predicted, self.park[live])
+        vel = np.zeros(self.shape)
+        vel[live] = np.where(where, obs.velocity, 0.0)
+        cmd = np.zeros(self.shape)
+        cmd[live] = command
+        uncertainty = np.zeros((b, n))
+        uncertainty[live] = np.where(active, unc, 0.0)
+        self._engage(live, predicted, speed, unc, active)
+        act = np.zeros((b, n), dtype=bool)
+        act[live] = active & self.engaged[live]
+        if self.lift is not None:
+            pos = np.concatenate([pos, self.lift], axis=-1)
+            vel = np.concatenate([vel, np.zeros((b, n, 1))], axis=-1)
+            cmd = np.concatenate([cmd, np.zeros((b, n, 1))], axis=-1)
+        result = guard(
+            pos,
+            vel,
+            cmd,
+            self.params,
+            uncertainty_m=uncertainty,
+            obstacles=self.obstacle_points,
+            active=act,
+            state=self.state,
+        )
+        out: FloatArray = np.where(where, result.velocity[live][..., :d], 0.0)
+        count: NDArray[np.int64] = (np.asarray(result.intervened, dtype=bool)[live] & active).sum(axis=1)
+        return out, count
+
+    def _engage(
+        self, live: NDArray[np.intp], predicted: FloatArray, speed: FloatArray, unc: FloatArray,
+        active: BoolArray,
+    ) -> None:
+        """Engage, for good, every flying drone whose state is safe for the guard.
+
+        Safe (the guard's premise): towards every other drone, its stopping distance
+        (speed x delay + speed^2 / 2a) fits in its half of the gap left after the
+        minimum separation and both uncertainties. The guard holds any pair inside
+        its margin, so a drone that starts that close to another flies the law's
+        commands, a moving obstacle to the guarded ones, until it is clear.
+        """
+        waiting = active & ~self.engaged[live]
+        if not waiting.any():
+            return
+        p = self.params
+        n = predicted.shape[-2]
+        diff = predicted[..., :, None, :2] - predicted[..., None, :, :2]
+        dist = np.sqrt(np.einsum("...ijd,...ijd->...ij", diff, diff))
+        gap = dist - unc[..., :, None] - unc[..., None, :] - p.min_separation_m
+        stop = speed * p.delay_s + speed * speed / (2.0 * p.max_decel_m_s2)
+        pair = active[..., :, None] & active[..., None, :] & ~np.eye(n, dtype=bool)
+        clear = ~(pair & (gap < 2.0 * stop[..., :, None])).any(axis=-1)
+        self.engaged[live] |= waiting & clear
+
+
 def run_episodes(
     spec: ExperimentSpec,
     scheme: Scheme,
@@ -209,6 +372,24 @@ def run_episodes(
         reach = max(params.avoidance_range, cd)
         cands = _Candidates(pts, reach, margin=0.25 * reach)  # fastest of 0.1, 0.25, 0.5
 
+    # The controller's view (only when a link, sensing or guard option is on).
+    observed: ObservedSwarm | None = None
+    command_link: CommandLink | None = None
+    guard_step: _GuardStep | None = None
+    if spec.degraded:
+        gens = [link_generators(spec.seed, int(e)) for e in idx]
+        observed = ObservedSwarm(spec.link, spec.sensing, dt, gens, state.position, state.velocity)
+        if spec.link.enabled and spec.link.commands:
+            command_link = CommandLink(spec.link, dt, gens, state.position.shape)
+        if spec.guard.enabled:
+            all_points = None
+            if has_obstacles:
+                all_points = np.full((b, k_max, 2), _FAR)
+                for i, f in enumerate(fields):
+                    all_points[i, : f.points.shape[0]] = f.points
+            guard_step = _GuardStep(spec, (b, n, position.shape[-1]), all_points)
+    guard_from = spec.guard.from_frame
+
     recorder: _TraceRecorder | None = None
     if trace_episode is not None and trace_episode in set(idx.tolist()):
         pos_in = int(np.flatnonzero(idx == trace_episode)[0])
@@ -222,11 +403,17 @@ def run_episodes(
     arrived = np.zeros(b, dtype=np.int64)
     frames = np.zeros(b, dtype=np.int64)
     capped = np.zeros(b, dtype=bool)
+    closest = np.full(b, np.inf)
+    interventions = np.zeros(b, dtype=np.int64)
     results: dict[int, EpisodeResult] = {}
     updates = 0
     frame = 0
     if cands is not None:
-        cands.refresh(live, state.position, active)
+        if observed is None:
+            cands.refresh(live, state.position, active)
+        else:
+            held = observed.ring.held[0]
+            cands.refresh(live, np.concatenate([state.position, held], axis=1), np.tile(active, 2))
 
     def law(
         pos: FloatArray, vel: FloatArray, act: BoolArray, evaluate: BoolArray | None = None
@@ -237,14 +424,37 @@ def run_episodes(
     while live.size:
         frame += 1
         for _ in range(proc.updates_per_frame):
-            if cands is not None and cands.stale(state.position, state.velocity, active, dt):
+            obs: Observation | None = None
+            if observed is not None:
+                obs = observed.observe(updates, state.position, state.velocity)
+                if cands is not None:
+                    # Cover where the drones are (crash checks) and where the law sees them.
+                    where = np.concatenate([state.position, obs.position], axis=1)
+                    speed = np.concatenate([state.velocity, obs.velocity], axis=1)
+                    both = np.tile(active, 2)
+                    if cands.stale(where, speed, both, dt):
+                        cands.refresh(live, where, both)
+            elif cands is not None and cands.stale(state.position, state.velocity, active, dt):
                 cands.refresh(live, state.position, active)
             trace_row = (
                 int(np.flatnonzero(idx[live] == recorder.episode)[0])
                 if recorder is not None and recorder.episode in idx[live]
                 else None
             )
-            if proc.update == "simultaneous":
+            if obs is not None:
+                # The ground controller: the law on what it holds, the guard, the link back.
+                eval_pos = obs.position + obs.velocity * dt if law_after_move else obs.position
+                out = law(eval_pos, obs.velocity, active)
+                command = out.velocity
+                if guard_step is not None and frame >= guard_from:
+                    predicted = _GuardStep.predict(obs)
+                    command, count = guard_step(live, obs, predicted, command, active)
+                    interventions[live] += count
+                if command_link is not None:
+                    command = command_link.send(updates, command)
+                state = backend.step(state, command, dt, wind_arg, moving=active)
+                weights, vectors = out.weights, out.vectors
+            elif proc.update == "simultaneous":
                 eval_pos = state.position + state.velocity * dt if law_after_move else state.position
                 out = law(eval_pos, state.velocity, active)
                 state = backend.step(state, out.velocity, dt, wind_arg, moving=active)
@@ -293,6 +503,7 @@ def run_episodes(
         hit_drone = np.zeros_like(active)
         if frame >= proc.drone_collisions_from_frame:
             hit_drone = drone_collisions(state.position, active, cd) & ~hit_obs
+            closest[live] = np.minimum(closest[live], min_separation(state.position, active))
         crashed_obs[live] += hit_obs.sum(axis=1)
         crashed_drone[live] += hit_drone.sum(axis=1)
         active = active & ~hit_obs & ~hit_drone
@@ -321,6 +532,8 @@ def run_episodes(
                     arrived=int(arrived[row]),
                     frames=int(frames[row]),
                     capped=bool(capped[row]),
+                    min_separation=float(closest[row]),
+                    guard_interventions=int(interventions[row]),
                 )
             if on_finished is not None:
                 on_finished(int(done.sum()))
@@ -330,6 +543,10 @@ def run_episodes(
             active = active[keep]
             if cands is not None:
                 cands.keep(keep)
+            if observed is not None:
+                observed.keep(keep)
+            if command_link is not None:
+                command_link.keep(keep)
 
     trace = recorder.trace(spec.target) if recorder is not None else None
     return [results[int(e)] for e in idx], trace

@@ -46,6 +46,9 @@ class EpisodeResult:
     ``compactness``: mean over the episode's frames of the frame's mean pairwise
     distance; ``crashed`` = ``crashed_obstacle`` + ``crashed_drone`` (a drone that hit
     both counts once, as an obstacle crash); ``capped``: the frame cap ended it.
+    ``min_separation``: the smallest true distance between two flying drones at the
+    crash checks from ``drone_collisions_from_frame`` on (inf if no pair was checked;
+    null in JSON); ``guard_interventions``: drone-updates the guard changed a command.
     """
 
     index: int
@@ -56,9 +59,13 @@ class EpisodeResult:
     arrived: int
     frames: int
     capped: bool
+    min_separation: float = math.inf
+    guard_interventions: int = 0
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        d["min_separation"] = _finite_or_none(self.min_separation)
+        return d
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EpisodeResult:
@@ -71,12 +78,31 @@ class EpisodeResult:
             arrived=int(data["arrived"]),
             frames=int(data["frames"]),
             capped=bool(data["capped"]),
+            min_separation=_float_or_inf(data.get("min_separation")),
+            guard_interventions=int(data.get("guard_interventions", 0)),
         )
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def _float_or_inf(value: Any) -> float:
+    """JSON null (or a file from before the field existed) is inf: no pair was checked."""
+    if value is None:
+        return math.inf
+    v = float(value)
+    return math.inf if math.isnan(v) else v
 
 
 @dataclass(frozen=True)
 class Summary:
-    """Figures over the counted episodes (all, or only uncapped ones) plus totals over all."""
+    """Figures over the counted episodes (all, or only uncapped ones) plus totals over all.
+
+    Over every episode: ``crashed_drone_all`` (drone-drone crashes), ``min_separation``
+    (the smallest episode minimum; inf if none), ``min_separation_mean`` (their mean)
+    and ``guard_interventions``.
+    """
 
     episodes: int
     counted: int
@@ -89,10 +115,15 @@ class Summary:
     arrived: int
     arrived_all: int
     mean_frames: float
+    crashed_drone_all: int = 0
+    min_separation: float = math.inf
+    min_separation_mean: float = math.nan
+    guard_interventions: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["compactness_ci95"] = list(self.compactness_ci95)
+        d["min_separation"] = _finite_or_none(self.min_separation)
         return d
 
     @classmethod
@@ -110,6 +141,10 @@ class Summary:
             arrived=int(data["arrived"]),
             arrived_all=int(data["arrived_all"]),
             mean_frames=float(data["mean_frames"]),
+            crashed_drone_all=int(data.get("crashed_drone_all", 0)),
+            min_separation=_float_or_inf(data.get("min_separation")),
+            min_separation_mean=float(data.get("min_separation_mean", math.nan)),
+            guard_interventions=int(data.get("guard_interventions", 0)),
         )
 
 
@@ -132,6 +167,7 @@ def summarize(results: Sequence[EpisodeResult], exclude_capped: bool) -> Summary
     counted = [r for r in results if not (exclude_capped and r.capped)]
     comp = np.array([r.compactness for r in counted], dtype=np.float64)
     mean, sd, ci = _mean_ci(comp)
+    seps = [r.min_separation for r in results if math.isfinite(r.min_separation)]
     return Summary(
         episodes=len(results),
         counted=len(counted),
@@ -144,6 +180,10 @@ def summarize(results: Sequence[EpisodeResult], exclude_capped: bool) -> Summary
         arrived=sum(r.arrived for r in counted),
         arrived_all=sum(r.arrived for r in results),
         mean_frames=float(np.mean([r.frames for r in results])) if results else math.nan,
+        crashed_drone_all=sum(r.crashed_drone for r in results),
+        min_separation=min(seps, default=math.inf),
+        min_separation_mean=float(np.mean(seps)) if seps else math.nan,
+        guard_interventions=sum(r.guard_interventions for r in results),
     )
 
 

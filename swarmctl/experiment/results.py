@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -95,15 +95,7 @@ class ExperimentResult:
             raise UserError(f"{source}: results version {data.get('version')!r}, expected {VERSION}")
         try:
             spec = spec_from_dict(data["experiment"], source)
-            cells = [
-                CellResult(
-                    scheme=c["scheme"],
-                    weight=None if c["weight"] is None else float(c["weight"]),
-                    episodes=[EpisodeResult.from_dict(e) for e in c["episodes"]],
-                    summary=Summary.from_dict(_unclean(c["summary"])),
-                )
-                for c in data["cells"]
-            ]
+            cells = [_cell_from_dict(c) for c in data["cells"]]
         except (KeyError, TypeError, ValueError) as err:
             raise UserError(f"{source}: malformed results file ({err!r})") from None
         elapsed = data.get("elapsed_s")
@@ -113,6 +105,19 @@ class ExperimentResult:
             command=str(data.get("command", "")),
             elapsed_s=math.nan if elapsed is None else float(elapsed),
         )
+
+
+def _cell_from_dict(c: dict[str, Any]) -> CellResult:
+    episodes = [EpisodeResult.from_dict(e) for e in c["episodes"]]
+    summary = Summary.from_dict(_unclean(c["summary"]))
+    if "crashed_drone_all" not in c["summary"]:  # a file from before the field existed
+        summary = replace(summary, crashed_drone_all=sum(e.crashed_drone for e in episodes))
+    return CellResult(
+        scheme=c["scheme"],
+        weight=None if c["weight"] is None else float(c["weight"]),
+        episodes=episodes,
+        summary=summary,
+    )
 
 
 def _clean(d: dict[str, Any]) -> dict[str, Any]:

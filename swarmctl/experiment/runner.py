@@ -23,7 +23,7 @@ from swarmctl.experiment.spec import ExperimentSpec
 from swarmctl.flocking import Scheme
 from swarmctl.trace import Trace
 
-__all__ = ["Cell", "ChunkTask", "run_chunk", "run_experiment"]
+__all__ = ["GUARD_CHUNK", "Cell", "ChunkTask", "run_chunk", "run_experiment"]
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,18 @@ def run_chunk(task: ChunkTask) -> tuple[Cell, list[EpisodeResult], Trace | None]
     return task.cell, results, trace
 
 
-def _chunks(episodes: int, workers: int, cells: int, chunk_size: int | None) -> list[range]:
+# Default chunk size when the separation guard is on, whatever the worker count. The
+# guard's edge search radius is computed over its whole batch, so round-off in a guarded
+# episode can depend on which episodes share its chunk: a fixed chunking keeps every
+# run (and --rerun, on any machine) bit-for-bit reproducible.
+GUARD_CHUNK = 32
+
+
+def _chunks(
+    episodes: int, workers: int, cells: int, chunk_size: int | None, guarded: bool = False
+) -> list[range]:
+    if chunk_size is None and guarded:
+        chunk_size = GUARD_CHUNK
     if chunk_size is None:
         # Big batches amortise the per-call cost of the law; enough chunks to keep
         # every worker busy while the last, slowest episodes finish.
@@ -81,6 +92,7 @@ def run_experiment(
 
     ``workers`` = processes of the default pool (None = CPU count; 1 = run in this
     process, no pool). ``executor`` overrides the pool (the caller owns it).
+    ``chunk_size`` None = automatic (``GUARD_CHUNK`` with the guard on).
     ``progress(cell, finished)`` is called as chunks complete. Paired: every cell
     runs the same episode indices, hence the same starts and layouts.
     """
@@ -88,7 +100,7 @@ def run_experiment(
     tasks = [
         ChunkTask(spec, cell, tuple(r), trace_episode if trace_episode in r else None)
         for cell in cells
-        for r in _chunks(spec.episodes, n_workers, len(cells), chunk_size)
+        for r in _chunks(spec.episodes, n_workers, len(cells), chunk_size, spec.guard.enabled)
     ]
     gathered: dict[Cell, list[EpisodeResult]] = {c: [] for c in cells}
     traces: dict[str, Trace] = {}

@@ -24,10 +24,14 @@ from swarmctl.obstacles import parse_obstacles
 from swarmctl.schema import Section, check_number, check_sequence
 
 __all__ = [
+    "MAX_DELAY_UPDATES",
     "DynamicsSpec",
     "ExperimentSpec",
+    "GuardSpec",
     "LayoutSpec",
+    "LinkSpec",
     "ProcedureSpec",
+    "SensingSpec",
     "apply_override",
     "load_experiment",
     "place_shape",
@@ -97,6 +101,68 @@ class ProcedureSpec:
         return self.frame_cap_adaptive if scheme == "adaptive" else self.frame_cap_conventional
 
 
+MAX_DELAY_UPDATES = 1000  # bound on (latency + jitter) / dt: the link model's ring buffer length
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """The radio link between the drones and the one ground controller (off by default).
+
+    Every sample a drone sends (its state, once per update) arrives ``latency_ms`` +
+    U(0, ``jitter_ms``) later, or never with probability ``loss``; the controller keeps
+    the newest sample it has. With ``commands`` the velocity commands cross the same
+    link back (independent draws): a lost command leaves the previous one in force.
+    """
+
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    loss: float = 0.0
+    commands: bool = True
+
+    @property
+    def enabled(self) -> bool:
+        return self.latency_ms > 0.0 or self.jitter_ms > 0.0 or self.loss > 0.0
+
+
+@dataclass(frozen=True)
+class SensingSpec:
+    """Position error of each drone's own estimate (GNSS/EKF): first-order Gauss-Markov.
+
+    Stationary standard deviation ``gps_noise_m`` per axis, correlation time
+    ``gps_correlation_s`` (0 = white noise). Off while ``gps_noise_m`` is 0.
+    """
+
+    gps_noise_m: float = 0.0
+    gps_correlation_s: float = 5.0
+
+    @property
+    def enabled(self) -> bool:
+        return self.gps_noise_m > 0.0
+
+
+@dataclass(frozen=True)
+class GuardSpec:
+    """The separation guard (``swarmctl.guard``) between the law and the link (off by default).
+
+    ``min_separation_m`` None = ``procedure.collision_distance``; ``delay_s`` None = from
+    the link and the dynamics: latency + jitter (when commands cross the link) + one
+    update + the multicopter's velocity time constant. ``obstacles``: the guard also
+    keeps its distance from every obstacle point (without, its corrections can push
+    drones into obstacles the law was avoiding). ``from_frame``: the frame the guard
+    starts at; each drone is guarded from when its state is first safe for the guard
+    (its stopping distance fits in its half of every gap; the guard holds any pair
+    inside its margin, so random starts that close would freeze).
+    """
+
+    enabled: bool = False
+    min_separation_m: float | None = None
+    max_decel_m_s2: float = 3.0
+    delay_s: float | None = None
+    hysteresis_m: float = 0.5
+    obstacles: bool = True
+    from_frame: int = 0
+
+
 @dataclass(frozen=True)
 class ExperimentSpec:
     """A complete fast-time scenario."""
@@ -115,8 +181,16 @@ class ExperimentSpec:
     flocking: FlockParams = field(default_factory=FlockParams.paper)
     dynamics: DynamicsSpec = field(default_factory=DynamicsSpec)
     procedure: ProcedureSpec = field(default_factory=ProcedureSpec)
+    link: LinkSpec = field(default_factory=LinkSpec)
+    sensing: SensingSpec = field(default_factory=SensingSpec)
+    guard: GuardSpec = field(default_factory=GuardSpec)
     episodes: int = 200
     seed: int = 0
+
+    @property
+    def degraded(self) -> bool:
+        """True when the link, the sensing or the guard is on (the law no longer sees the truth)."""
+        return self.link.enabled or self.sensing.enabled or self.guard.enabled
 
     def with_conventional_weight(self, weight: float) -> ExperimentSpec:
         """The conventional separation = avoidance weight set to ``weight`` (the Fig. 2 sweep)."""
@@ -301,6 +375,71 @@ def _procedure(sec: Section | None) -> ProcedureSpec:
     return out
 
 
+def _link(sec: Section | None) -> LinkSpec:
+    d = LinkSpec()
+    if sec is None:
+        return d
+    out = LinkSpec(
+        latency_ms=sec.number("latency_ms", d.latency_ms, minimum=0.0),
+        jitter_ms=sec.number("jitter_ms", d.jitter_ms, minimum=0.0),
+        loss=sec.number("loss", d.loss, minimum=0.0, maximum=1.0),
+        commands=sec.boolean("commands", d.commands),
+    )
+    sec.finish()
+    return out
+
+
+def _sensing(sec: Section | None) -> SensingSpec:
+    d = SensingSpec()
+    if sec is None:
+        return d
+    out = SensingSpec(
+        gps_noise_m=sec.number("gps_noise_m", d.gps_noise_m, minimum=0.0),
+        gps_correlation_s=sec.number("gps_correlation_s", d.gps_correlation_s, minimum=0.0),
+    )
+    sec.finish()
+    return out
+
+
+def _guard(sec: Section | None) -> GuardSpec:
+    d = GuardSpec()
+    if sec is None:
+        return d
+    out = GuardSpec(
+        enabled=sec.boolean("enabled", d.enabled),
+        min_separation_m=sec.optional_number("min_separation_m", minimum=0.0, exclusive_minimum=True),
+        max_decel_m_s2=sec.number("max_decel_m_s2", d.max_decel_m_s2, minimum=0.0, exclusive_minimum=True),
+        delay_s=sec.optional_number("delay_s", minimum=0.0),
+        hysteresis_m=sec.number("hysteresis_m", d.hysteresis_m, minimum=0.0),
+        obstacles=sec.boolean("obstacles", d.obstacles),
+        from_frame=sec.integer("from_frame", d.from_frame, minimum=0),
+    )
+    sec.finish()
+    return out
+
+
+def _check_degraded(
+    link: LinkSpec, sensing: SensingSpec, guard: GuardSpec, dt: float, update: str, source: str | None
+) -> None:
+    """Cross-section rules of the link, sensing and guard sections."""
+    if not (link.enabled or sensing.enabled or guard.enabled):
+        return
+    if update != "simultaneous":
+        raise MissionError(
+            "procedure.update",
+            "link, sensing and guard model one ground controller: they need 'simultaneous' updates",
+            source,
+        )
+    steps = (link.latency_ms + link.jitter_ms) / 1000.0 / dt
+    if steps > MAX_DELAY_UPDATES:
+        key = "link.latency_ms" if link.latency_ms >= link.jitter_ms else "link.jitter_ms"
+        raise MissionError(
+            key,
+            f"latency + jitter is {steps:.0f} updates of dt {dt:g} s, at most {MAX_DELAY_UPDATES}",
+            source,
+        )
+
+
 def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
     """Validate a parsed experiment document; MissionError names the offending field."""
     top = Section(data, "", source)
@@ -326,6 +465,10 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
     preset, params = _flocking(top.section("flocking"))
     dynamics = _dynamics(top.section("dynamics"))
     procedure = _procedure(top.section("procedure"))
+    link = _link(top.section("link"))
+    sensing = _sensing(top.section("sensing"))
+    guard = _guard(top.section("guard"))
+    _check_degraded(link, sensing, guard, dynamics.dt, procedure.update, source)
     episodes = top.integer("episodes", d.episodes, minimum=1, maximum=10_000_000)
     seed = top.integer("seed", d.seed, minimum=0)
     top.finish()
@@ -344,6 +487,9 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
         flocking=params,
         dynamics=dynamics,
         procedure=procedure,
+        link=link,
+        sensing=sensing,
+        guard=guard,
         episodes=episodes,
         seed=seed,
     )
@@ -454,6 +600,9 @@ def spec_to_dict(spec: ExperimentSpec) -> dict[str, Any]:
             },
             "capped_episodes": proc.capped_episodes,
         },
+        "link": dataclasses.asdict(spec.link),
+        "sensing": dataclasses.asdict(spec.sensing),
+        "guard": dataclasses.asdict(spec.guard),
         "episodes": spec.episodes,
         "seed": spec.seed,
     }
