@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from swarmctl.flocking import FlockOutput, compute
 from swarmctl.frames import GeoPoint, ned_from_geodetic
+from swarmctl.guard import GuardParams, GuardState, guard
 from swarmctl.link.autopilots import AutopilotProfile
 from swarmctl.link.clock import Clock
 from swarmctl.link.network import Network
@@ -80,6 +81,7 @@ class FlockVehicle:
     arrived: bool = False
     lost: bool = False  # lost at some point of the flight
     rejoined: int = 0
+    guard_interventions: int = 0  # ticks in which the separation guard changed its command
     setpoints_sent: int = 0
     seen: _Seen = field(default_factory=_Seen)
 
@@ -156,6 +158,24 @@ class TickRecord:
 
 EventSink = Callable[[FlockVehicle, Event], None]
 
+_PARKED_NE_M = 1.0e7  # where vehicles without a position are put for the guard (far from all)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Where each vehicle is now and when a setpoint sent now acts (constant velocity).
+
+    Assumes the velocity in the sample holds over the sample's age plus the command
+    delay: good for a flock at cruise, wrong by up to a/2 t^2 while a vehicle brakes or
+    turns, which the uncertainty carries. ``age_s`` is capped at the stale limit.
+    """
+
+    age_s: FloatArray  # (N,) age of the newest position sample (TIMESYNC-mapped)
+    delay_s: FloatArray  # (N,) one-way latency (RTT/2) + a control period + the autopilot's response
+    now_ned_m: FloatArray  # (N, 3) predicted to now
+    effect_ned_m: FloatArray  # (N, 3) predicted to when the setpoint acts
+    uncertainty_m: FloatArray  # (N,) position error of now_ned_m
+
 
 class ControlLoop:
     """Runs ticks at ``mission.control_rate_hz``; ``flocking`` switches hold -> flock."""
@@ -177,6 +197,10 @@ class ControlLoop:
         self.period_s = 1.0 / mission.control_rate_hz
         self.ticks = 0
         self.last_tick_s: float | None = None  # controller time of the last completed tick
+        self.guard_state = GuardState()
+        self.guard_interventions = 0
+        self._park_offsets = np.column_stack([np.arange(len(self.vehicles)) * 1.0e4,
+                                              np.zeros(len(self.vehicles))])  # fmt: skip
         self.flocking = False
         self.waypoint_index = 0
         self.done = False
@@ -246,14 +270,16 @@ class ControlLoop:
         ]  # fmt: skip
         active = np.array([fv.status is State.FLOCKING for fv in self.vehicles], dtype=bool)
         streaming = np.array([fv.streaming for fv in self.vehicles], dtype=bool)
+        est = self.estimate(now, pos, vel, have)
 
         command = np.zeros((n, 3))
         out: FlockOutput | None = None
         target = self._target()
         if self.flocking and active.any():
-            obstacles = self._obstacles(pos, active, now, outside)
+            # The law sees every vehicle where it will be when this setpoint acts.
+            obstacles = self._obstacles(est.effect_ned_m, active, now, outside)
             out = compute(
-                pos[:, :2], vel[:, :2], obstacles, target,
+                est.effect_ned_m[:, :2], vel[:, :2], obstacles, target,
                 self.mission.flocking.params, self.mission.flocking.scheme, active,
             )  # fmt: skip
             command[:, :2] = out.velocity
@@ -261,6 +287,8 @@ class ControlLoop:
                 fv.neighbour_count = int(out.neighbour_count[i])
         command[:, 2] = self._vertical(pos)
         self._fence_clamp(pos, command, active)
+        if self.flocking and active.any() and self.mission.failsafe.guard:
+            self._guard(est, vel, command, active, have)
 
         idx = np.flatnonzero(streaming)
         if idx.size:
@@ -274,7 +302,7 @@ class ControlLoop:
         if self.flocking and active.any():
             self._progress(pos, active)
             self._metrics(pos, active)
-        self._separation(pos, active)
+        self._separation(est.now_ned_m, est.uncertainty_m, active)
         record = TickRecord(now, pos, vel, command, active, out, target, self.waypoint_index)
         self.last_record = record
         for hook in self.tick_hooks:
@@ -326,21 +354,23 @@ class ControlLoop:
         else:
             seen.stale, seen.fresh_since = False, None
 
-    def _separation(self, pos: FloatArray, active: NDArray[np.bool_]) -> None:
+    def _separation(self, pos: FloatArray, uncertainty_m: FloatArray, active: NDArray[np.bool_]) -> None:
+        """A conflict is reported only when certain: closer than the limit even at the far
+        ends of both position errors (GNSS noise alone must never raise one)."""
         limit = self.mission.failsafe.min_separation_m
         idx = np.flatnonzero(active)
         close = np.zeros(len(self.vehicles), dtype=bool)
         if limit > 0.0 and idx.size >= 2:
             p = pos[idx]
-            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1) if idx.size <= 64 else None
-            if d is not None:
-                np.fill_diagonal(d, np.inf)
-                close[idx] = d.min(axis=1) < limit
-            else:
-                from scipy.spatial import cKDTree
+            u = uncertainty_m[idx]
+            reach = limit + 2.0 * float(u.max())
+            from scipy.spatial import cKDTree
 
-                pairs = cKDTree(p).query_pairs(limit, output_type="ndarray")
-                close[idx[pairs.ravel()]] = True
+            pairs = cKDTree(p).query_pairs(reach, output_type="ndarray")
+            if pairs.size:
+                d = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=-1)
+                sure = d + u[pairs[:, 0]] + u[pairs[:, 1]] < limit
+                close[idx[pairs[sure].ravel()]] = True
         for i, fv in enumerate(self.vehicles):
             if close[i] and not fv.seen.close:
                 self.emit(fv, Event(EventKind.SEPARATION_BREACH,
@@ -353,6 +383,59 @@ class ControlLoop:
             return None
         wp = wps[min(self.waypoint_index, len(wps) - 1)]
         return np.array([wp.north_m, wp.east_m])
+
+    def estimate(self, now: float, pos: FloatArray, vel: FloatArray, have: NDArray[np.bool_]) -> Estimate:
+        """Constant-velocity prediction from each sample's age (see :class:`Estimate`)."""
+        fs = self.mission.failsafe
+        n = len(self.vehicles)
+        age = np.zeros(n)
+        down = np.full(n, self.period_s + fs.response_s)  # the setpoint's way to the vehicle
+        clock_err = np.zeros(n)
+        for i, fv in enumerate(self.vehicles):
+            s = fv.state
+            if have[i]:
+                age[i] = min(max(s.position_age_s(now), 0.0), fs.stale_after_s)
+            if s.rtt_s is not None:
+                down[i] += 0.5 * s.rtt_s
+            # None: no TIMESYNC answers, ages from arrival (they miss the link's minimum latency)
+            err = s.timesync.uncertainty_s
+            clock_err[i] = 0.0 if err is None else min(err, fs.stale_after_s)
+        speed = np.linalg.norm(vel, axis=-1)
+        now_ned = pos + vel * age[:, None]
+        effect = now_ned + vel * down[:, None]
+        # GNSS error + speed x (error of the age) + what braking or accelerating does meanwhile.
+        unc = fs.position_error_m + speed * clock_err + 0.5 * fs.max_decel_m_s2 * age * age
+        return Estimate(age, down, now_ned, effect, unc)
+
+    def _guard(
+        self, est: Estimate, vel: FloatArray, command: FloatArray, active: NDArray[np.bool_],
+        have: NDArray[np.bool_],
+    ) -> None:
+        """The separation guard on the horizontal commands (altitude layers are held apart vertically)."""
+        fs = self.mission.failsafe
+        # Every airborne vehicle takes part; those outside the flock as moving obstacles.
+        # Vehicles on the ground (or unknown) are parked far away: the guard's memory is per index.
+        flying = have & (active | np.array([fv.status in AIRBORNE and fv.state.armed
+                                            for fv in self.vehicles], dtype=bool))  # fmt: skip
+        pos2 = np.where(flying[:, None], est.now_ned_m[:, :2], _PARKED_NE_M + self._park_offsets)
+        vel2 = np.where(flying[:, None], vel[:, :2], 0.0)
+        part = active & have
+        params = GuardParams(
+            min_separation_m=fs.min_separation_m,
+            max_decel_m_s2=fs.max_decel_m_s2,
+            delay_s=float(est.delay_s[part].max()) if part.any() else self.period_s,
+            max_speed_m_s=self.mission.flocking.params.max_speed,
+        )
+        res = guard(
+            pos2, vel2, command[:, :2], params, uncertainty_m=np.where(flying, est.uncertainty_m, 0.0),
+            obstacles=self.known_obstacles_ne_m if self.known_obstacles_ne_m.size else None,
+            active=part, state=self.guard_state,
+        )  # fmt: skip
+        changed = res.intervened & part
+        command[part, :2] = res.velocity[part]
+        for i in np.flatnonzero(changed):
+            self.vehicles[i].guard_interventions += 1
+        self.guard_interventions += int(changed.sum())
 
     def _obstacles(
         self, pos: FloatArray, active: NDArray[np.bool_], now: float, stale: list[FloatArray]

@@ -158,7 +158,7 @@ def test_stale_telemetry_is_reported_once_and_a_held_vehicle_becomes_an_obstacle
 def test_separation_breach_and_disarm_are_reported_on_their_edges():
     clock = _Clock()
     events: list[tuple[str, EventKind, str | None]] = []
-    loop = _loop(_mission(failsafe={"min_separation_m": 2.0}), clock,
+    loop = _loop(_mission(failsafe={"min_separation_m": 2.0, "position_error_m": 0.0}), clock,
                  [(0, 0, -10), (0, 1.5, -10), (9, 0, -10)], events=events)  # fmt: skip
     loop.tick(clock.now())
     loop.tick(clock.now())
@@ -224,3 +224,36 @@ async def test_deadlines_are_absolute_so_lateness_does_not_accumulate():
     assert all(x == pytest.approx(0.003) for k, x in enumerate(j) if k not in (5,))
     assert loop.timing.overruns == 2  # the stall skipped two whole periods, no burst
     assert loop.timing.summary()["jitter_p50_s"] == pytest.approx(0.003)
+
+
+def test_a_conflict_within_the_position_error_is_not_reported():
+    """1.5 m GNSS error each: 0.3 m apart as seen may be 3.3 m apart in truth: no conflict."""
+    clock = _Clock()
+    events: list[tuple[str, EventKind, str | None]] = []
+    mission = _mission(failsafe={"min_separation_m": 1.0, "position_error_m": 1.5})
+    loop = _loop(mission, clock, [(0, 0, -10), (0, 0.3, -10), (9, 0, -10)], events=events)
+    loop.tick(clock.now())
+    assert not [e for e in events if e[1] is EventKind.SEPARATION_BREACH]
+    # ... while the same picture with exact positions is one
+    loop2 = _loop(_mission(failsafe={"min_separation_m": 1.0, "position_error_m": 0.0}), clock,
+                  [(0, 0, -10), (0, 0.3, -10), (9, 0, -10)], events=events)  # fmt: skip
+    loop2.tick(clock.now())
+    assert sorted(e[0] for e in events if e[1] is EventKind.SEPARATION_BREACH) == ["v1", "v2"]
+
+
+def test_the_guard_brakes_a_head_on_pair_and_counts_it():
+    clock = _Clock()
+    mission = _mission(
+        waypoints=[{"north_m": 0.0, "east_m": 100.0, "arrival_radius_m": 3.0}],
+        failsafe={"min_separation_m": 1.0, "position_error_m": 0.0},
+    )
+    # v1 flies east at 3 m/s toward v2, 3 m ahead, which flies west: the law alone keeps going.
+    loop = _loop(mission, clock, [(0, 0, -10), (0, 3, -10), (40, 0, -10)])
+    _place(loop.vehicles[0].state, (0, 0, -10), clock.now(), velocity=(0.0, 3.0, 0.0))
+    _place(loop.vehicles[1].state, (0, 3, -10), clock.now(), velocity=(0.0, -3.0, 0.0))
+    rec = loop.tick(clock.now())
+    assert loop.vehicles[0].guard_interventions == 1 and loop.vehicles[1].guard_interventions == 1
+    assert rec.command_ned_m_s[0, 1] < 3.0 and rec.command_ned_m_s[1, 1] > -3.0
+    # closing speed of the pair no more than braking in half the gap allows
+    assert rec.command_ned_m_s[0, 1] - rec.command_ned_m_s[1, 1] < 3.0
+    assert loop.vehicles[2].guard_interventions == 0  # far away: untouched

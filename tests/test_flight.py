@@ -60,7 +60,7 @@ async def _fly(mission, fakes_spec: list[dict[str, Any]], ports: list[int]):
             if spec.get("absent"):
                 continue
             f = FakeAutopilot(i + 1, ("127.0.0.1", ports[i]), **spec)
-            f.east_m = 2.5 * i
+            f.east_m = 5.0 * i  # a flock's spacing: closer, the guard slows them
             fakes.append(await f.start())
         try:
             report = await asyncio.wait_for(task, 40.0)
@@ -132,7 +132,11 @@ async def test_operator_stop_during_flock_lands_everyone():
         flight = Flight(mission, net)
         task = asyncio.create_task(flight.run())
         await asyncio.sleep(0.05)
-        fakes = [await FakeAutopilot(i + 1, ("127.0.0.1", p)).start() for i, p in enumerate(ports)]
+        fakes = []
+        for i, p in enumerate(ports):
+            f = FakeAutopilot(i + 1, ("127.0.0.1", p))
+            f.east_m = 5.0 * i  # apart: two vehicles in one place are held by the guard
+            fakes.append(await f.start())
         for _ in range(400):
             if flight.loop.flocking:
                 break

@@ -170,6 +170,10 @@ async def fly(
             notes = tuple(report.problems)
             if report.stop_reason:
                 notes += (f"stopped: {report.stop_reason}",)
+            guarded = {v.vehicle_id: v.guard_interventions for v in report.vehicles if v.guard_interventions}
+            if guarded:
+                per = ", ".join(f"{k} {n}" for k, n in guarded.items())
+                notes += (f"separation guard changed commands in {sum(guarded.values())} tick(s): {per}",)
             notes += (f"exit status {report.exit_status}",)
             telemetry.finish(
                 duration_s=report.duration_s,

@@ -61,6 +61,7 @@ class VehicleReport:
     setpoints_sent: int
     failure: str = ""  # why this vehicle did not finish its mission ("" = it did)
     rejoined: int = 0  # times it came back into the flock after stale telemetry
+    guard_interventions: int = 0  # control ticks in which the separation guard changed its command
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -72,6 +73,7 @@ class VehicleReport:
             "reason": self.reason,
             "failure": self.failure,
             "rejoined": self.rejoined,
+            "guard_interventions": self.guard_interventions,
             "setpoints_sent": self.setpoints_sent,
             "phases": [vars(p) for p in self.phases],
         }

@@ -458,6 +458,7 @@ class Flight:
                     setpoints_sent=fv.setpoints_sent,
                     failure=self._failure(fv),
                     rejoined=fv.rejoined,
+                    guard_interventions=fv.guard_interventions,
                 )
                 for fv in self.vehicles
             ],

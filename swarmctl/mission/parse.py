@@ -242,6 +242,11 @@ def _failsafe(sec: Section | None) -> FailsafeSpec:
                                                 d.require_autopilot_failsafes),
         autopilot_failsafe_max_s=sec.number("autopilot_failsafe_max_s", d.autopilot_failsafe_max_s,
                                             minimum=0.0, exclusive_minimum=True, maximum=600.0),
+        guard=sec.boolean("guard", d.guard),
+        max_decel_m_s2=sec.number("max_decel_m_s2", d.max_decel_m_s2, minimum=0.0,
+                                  exclusive_minimum=True, maximum=50.0),
+        response_s=sec.number("response_s", d.response_s, minimum=0.0, maximum=10.0),
+        position_error_m=sec.number("position_error_m", d.position_error_m, minimum=0.0, maximum=100.0),
     )
     sec.finish()
     return spec

@@ -130,6 +130,13 @@ class FailsafeSpec:
     # OFFBOARD/GUIDED start a land or return within autopilot_failsafe_max_s.
     require_autopilot_failsafes: bool = True   # False: such a vehicle flies, with a warning
     autopilot_failsafe_max_s: float = 2.0
+    # The separation guard (swarmctl/guard.py) between the law and the setpoints: no pair
+    # closer than min_separation_m, given each vehicle's braking, the command delay
+    # (measured one-way latency + a control period + response_s) and its position error.
+    guard: bool = True
+    max_decel_m_s2: float = 3.0           # what a vehicle brakes with, planned on
+    response_s: float = 0.3               # the autopilot's velocity response (time constant)
+    position_error_m: float = 0.5         # GNSS/EKF position error assumed for every vehicle
 
 
 @dataclass(frozen=True)
