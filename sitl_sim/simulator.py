@@ -87,6 +87,7 @@ class Simulator:
         self.n = n
         self.dt_s = 1.0 / cfg.sim_rate_hz
         self.time_s = 0.0
+        self._boot_wall_s = time.monotonic()  # the vehicles boot with the simulator
         self._step_wall_s = time.monotonic()
         self.rng = np.random.default_rng(cfg.seed)
         self._link_rng = random.Random(cfg.seed + 1)
@@ -237,13 +238,14 @@ class Simulator:
     def clock_s(self) -> float:
         """The vehicles' boot clock (sim s), which time_boot_ms stamps and TIMESYNC answers read.
 
-        Paced, it runs on between steps (capped at the next step's time, so it never
-        goes back); unpaced, time only moves with the steps.
+        Paced, it is wall time x speed-up since the simulator started, whether or not the
+        step loop keeps up; unpaced, time only moves with the steps.
         """
         if not self.paced:
             return self.time_s
-        between_s = (time.monotonic() - self._step_wall_s) * self.config.speedup
-        return self.time_s + min(max(between_s, 0.0), self.dt_s)
+        # Wall time x speed-up: a real autopilot's clock never stalls, so when a busy machine
+        # holds the step loop back (the world stands still, or catches up), the stamps go on.
+        return (time.monotonic() - self._boot_wall_s) * self.config.speedup
 
     # ------------------------------------------------------------------ ports and truth
     @property
@@ -557,7 +559,7 @@ class Simulator:
                 self._ranges_time = now
             ranges = self._ranges
         return Snapshot(
-            time_boot_ms=round(now * 1000),
+            time_boot_ms=round(self.clock_s() * 1000),
             local_ned_m=self.origins.local_from_world(world),
             local_velocity=self.origins.local_velocity(f.velocity_ned_m_s),
             lat_deg=lat,
