@@ -3,11 +3,12 @@
 One tick is what the controller does between the law and the setpoints: predict each
 vehicle's position from its last sample (constant velocity, ``positions + velocities *
 age``), then guard the law's commands. Cases: a random 2-D flock of N = 10, 50, 250
-vehicles (a jittered 5 m lattice flying one way at about 3 m/s, commands near the
-velocities) among 40 obstacle points, default parameters (2 m separation, 0.15 s delay)
-with a GuardState; the same at N = 250 with a 1 s delay; a batch of 200 episodes x 10
-vehicles. Prints a table (median, and the share of vehicles the guard changed)
-and optionally writes JSON.
+vehicles (a 6 m lattice jittered by up to 1 m, flying one way at about 3 m/s, commands
+near the velocities, 0.3 m + 2 % of the speed of position uncertainty) among up to 40
+obstacle points at least 4 m from the lattice, default parameters (2 m separation,
+0.15 s delay) with a GuardState; the same at N = 250 with a 1 s delay; a batch of 200
+episodes x 10 vehicles. Prints a table (median, the share of vehicles whose command the
+guard changed, the median speed limit) and optionally writes JSON.
 
     python -m bench.bench_guard [--repeat 9] [--json bench/results/guard.json]
 """
@@ -42,6 +43,8 @@ def flock(n: int, rng: np.random.Generator, batch: int | None = None) -> dict[st
     vel = 3.0 * heading + rng.normal(0.0, 0.5, size=(*lead, 2))
     cmd = vel + rng.normal(0.0, 0.5, size=vel.shape)
     obstacles = rng.uniform(-10.0, side * SPACING_M + 10.0, size=(OBSTACLES, 2))
+    clear = np.linalg.norm(obstacles[:, None] - lattice[None], axis=-1).min(axis=1) > 4.0 + 1.5
+    obstacles = obstacles[clear]
     age = rng.uniform(0.05, 0.3, size=lead)
     return {"pos": pos, "vel": vel, "cmd": cmd, "obstacles": obstacles, "age": age}
 
@@ -88,12 +91,13 @@ def main() -> None:
     for name, case, params in cases:
         state = GuardState()
         sec = median_s(functools.partial(tick, case, params, state), args.repeat)
-        changed = float(tick(case, params, None).intervened.mean())
-        rows.append({"case": name, "ms": sec * 1e3, "changed": changed})
+        once = tick(case, params, None)
+        rows.append({"case": name, "ms": sec * 1e3, "changed": float(once.intervened.mean()),
+                     "limit_m_s": float(np.median(once.speed_limit_m_s))})
 
-    print(f"{'case':<20} {'median ms/tick':>15} {'changed':>8}")
+    print(f"{'case':<20} {'median ms/tick':>15} {'changed':>8} {'median limit m/s':>17}")
     for r in rows:
-        print(f"{r['case']:<20} {r['ms']:>15.3f} {r['changed']:>8.0%}")
+        print(f"{r['case']:<20} {r['ms']:>15.3f} {r['changed']:>8.0%} {r['limit_m_s']:>17.2f}")
     at_250 = next(r for r in rows if r["case"] == "N=250")
     ok = float(at_250["ms"]) < TARGET_MS  # type: ignore[arg-type]
     print(f"target: < {TARGET_MS:g} ms at N=250: {'met' if ok else 'NOT met'}")

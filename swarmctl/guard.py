@@ -154,7 +154,13 @@ class GuardParams:
 
 @dataclass
 class GuardResult:
-    """One call's output; leading axes as the input's."""
+    """One call's output; leading axes as the input's.
+
+    ``speed_limit_m_s`` is the tightest limit the guard applied: the speed cap, or the
+    limit towards a neighbour or obstacle point (0 when it may not approach at all), of
+    those that could bind this command or this velocity; ``max_speed_m_s`` when none,
+    and for inactive vehicles.
+    """
 
     velocity: FloatArray          # (..., N, D) the guarded command
     intervened: BoolArray         # (..., N) this call changed the vehicle's command
@@ -162,28 +168,35 @@ class GuardResult:
 
 
 class GuardState:
-    """What the guard remembers between ticks: the hysteresis flags and the counts.
+    """What the guard remembers between ticks: hysteresis flags, counts, and what it sent.
 
     Flags are kept per directed edge (vehicle, neighbour or obstacle row) and per
     vehicle (its speed cap), keyed by index: keep the order of vehicles and obstacle
     rows stable from one call to the next. A call with a different shape (batch,
     N, D or the number of obstacle rows) starts afresh.
+
+    ``period_s``, the interval between calls, lets the state keep the commands it
+    returned over the last ``delay_s``: the commands still in the pipeline. The guard
+    then knows how fast they can take each vehicle towards each neighbour before a new
+    command acts, instead of assuming the worst (accelerating at ``max_decel_m_s2`` for
+    the whole delay), which at long delays holds a flock that could fly. Only give it if
+    every command the guard returns is what is sent, at that period.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, period_s: float | None = None) -> None:
+        if period_s is not None and not (math.isfinite(period_s) and period_s > 0.0):
+            raise ParamsError(f"GuardState.period_s must be finite and > 0, got {period_s!r}")
+        self.period_s = period_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the flags, the counts and the commands sent."""
         self._shape: tuple[int, ...] | None = None
         self._engaged: NDArray[np.int64] = np.zeros(0, np.int64)  # sorted edge keys
         self._capped: BoolArray = np.zeros(0, np.bool_)
         self._count: NDArray[np.int64] = np.zeros(0, np.int64)
         self._lead: tuple[int, ...] = ()
-
-    def reset(self) -> None:
-        """Forget the flags and the counts."""
-        self._shape = None
-        self._engaged = np.zeros(0, np.int64)
-        self._capped = np.zeros(0, np.bool_)
-        self._count = np.zeros(0, np.int64)
-        self._lead = ()
+        self._sent: list[FloatArray] = []  # flat (B * N, D) commands, oldest first
 
     @property
     def interventions(self) -> NDArray[np.int64]:
@@ -197,11 +210,30 @@ class GuardState:
 
     def _prepare(self, shape: tuple[int, ...], lead: tuple[int, ...], flat_n: int) -> None:
         if self._shape != shape:
+            self.reset()
             self._shape = shape
             self._lead = lead
-            self._engaged = np.zeros(0, np.int64)
             self._capped = np.zeros(flat_n, np.bool_)
             self._count = np.zeros(flat_n, np.int64)
+
+    def _window(self, delay_s: float) -> int:
+        """How many past commands can still act within ``delay_s`` (0: unknown)."""
+        if self.period_s is None:
+            return 0
+        return math.ceil(delay_s / self.period_s - 1e-9) + 1
+
+    def _pipeline(self, delay_s: float) -> FloatArray | None:
+        """The commands in the pipeline, (W, B * N, D), or None before the state has them all."""
+        w = self._window(delay_s)
+        if w == 0 or len(self._sent) < w:
+            return None
+        return np.stack(self._sent[-w:])
+
+    def _record(self, sent: FloatArray, delay_s: float) -> None:
+        w = self._window(delay_s)
+        if w:
+            self._sent.append(sent)
+            del self._sent[:-w]
 
 
 @overload
@@ -237,14 +269,15 @@ def _speed_limit(gap: FloatArray, tau: float, a: float) -> FloatArray:
 
 
 def _edge_limit(gap: FloatArray, v0: FloatArray, s_past: FloatArray, speed: FloatArray,
-                tau: float, a: float, a_max: float) -> FloatArray:
+                tau: float, a: float, a_max: float, sent: FloatArray | None = None) -> FloatArray:
     """Largest commanded speed along an edge that can still be stopped within ``gap``.
 
     ``v0`` is the current speed along the edge (towards the object, in the object's
     frame), ``s_past`` a bound on the speed at which the gap closed over the last
     ``tau`` (how much larger it was when the commands now in the pipeline were chosen),
     ``speed`` a bound on the vehicle's whole speed (in that frame) now and as commanded,
-    ``a`` the deceleration planned with, ``a_max`` the most the vehicle can accelerate.
+    ``a`` the deceleration planned with, ``a_max`` the most the vehicle can accelerate,
+    ``sent`` (when known) the fastest of the commands in the pipeline along the edge.
 
     Braking is a straight stop with the acceleration limit shared by every axis: from
     velocity w it covers ``w_n |w| / (2 a)`` along the edge, not ``w_n^2 / (2 a)``, which
@@ -256,7 +289,11 @@ def _edge_limit(gap: FloatArray, v0: FloatArray, s_past: FloatArray, speed: Floa
     g = np.maximum(gap, 0.0)
     # Commands in the pipeline were limited by V(gap then) <= sqrt(2 a gap then).
     pipeline = np.sqrt((2.0 * a) * np.maximum(gap + tau * s_past, 0.0))
-    s = np.maximum(np.minimum(np.maximum(v0, pipeline), v0 + a_max * tau), 0.0)
+    s = np.minimum(np.maximum(v0, pipeline), v0 + a_max * tau)
+    if sent is not None:
+        # The velocity stays between the current one and the commands it is steered to.
+        s = np.minimum(s, np.maximum(v0, sent))
+    s = np.maximum(s, 0.0)
     steady = g / (tau + m / (2.0 * a))
     brake = (2.0 * a) * np.maximum(gap - s * tau, 0.0) / m
     return np.minimum(steady, brake)
@@ -431,8 +468,9 @@ def guard(
     position. ``obstacles`` (K, D) are fixed points shared by every episode; rows with
     NaN are ignored. ``active`` (..., N), default all: inactive vehicles are moving
     obstacles (their velocity taken as constant), their commands come back as given.
-    ``state`` carries the hysteresis flags and the intervention counts across ticks
-    (None: stateless).
+    ``state`` carries the hysteresis flags, the intervention counts and (with its
+    ``period_s``) the commands in the pipeline across ticks (None: stateless).
+    Raises ValueError for inconsistent shapes or a negative uncertainty.
     """
     pos = _as_points("positions", positions)
     vel = _as_points("velocities", velocities)
@@ -476,12 +514,14 @@ def guard(
 
     out, intervened, limit, engaged_keys, capped_new = _guard_flat(
         P, Pf, Vf, Cf, Uf, A, Af, obs, rows, n, k_all, params,
-        state._engaged if state is not None else None, capped_old)
+        state._engaged if state is not None else None, capped_old,
+        state._pipeline(params.delay_s) if state is not None else None)
 
     if state is not None:
         state._engaged = engaged_keys
         state._capped = capped_new
         state._count += intervened
+        state._record(out, params.delay_s)
     return GuardResult(out.reshape(pos.shape), intervened.reshape(lead), limit.reshape(lead))
 
 
@@ -498,6 +538,7 @@ def _guard_flat(
     P: FloatArray, Pf: FloatArray, Vf: FloatArray, Cf: FloatArray, Uf: FloatArray,
     A: BoolArray, Af: BoolArray, obs: FloatArray, rows: IntArray, n: int, k_all: int,
     params: GuardParams, engaged_old: NDArray[np.int64] | None, capped_old: BoolArray,
+    pipeline: FloatArray | None,
 ) -> tuple[FloatArray, BoolArray, FloatArray, NDArray[np.int64], BoolArray]:
     tau = params.delay_s
     a_max = params.max_decel_m_s2
@@ -603,10 +644,13 @@ def _guard_flat(
     s_pair = 0.5 * (sp_i + sp_j) + recede + 0.5 * a_max * tau
     cap_i = cap[src]
     reach = np.maximum(cap_i, sp_i)  # speed bound for the straight stop, now and as commanded
+    sent = None
+    if pipeline is not None:
+        sent = np.einsum("wed,ed->we", pipeline[:, src], nrm).max(axis=0)
     if all_active:
         gap = np.where(is_veh, share, gap_full)
         bound = _edge_limit(gap - h * was if was is not None else gap, vi_n,
-                            np.where(is_veh, s_pair, sp_i), reach, tau, a, a_max)  # c . n <= bound
+                            np.where(is_veh, s_pair, sp_i), reach, tau, a, a_max, sent)  # c . n <= bound
     else:
         moving = is_veh & ~Af[dst]
         gap = np.where(pair, share, gap_full)
@@ -615,8 +659,10 @@ def _guard_flat(
         rel_speed = np.sqrt(np.einsum("ed,ed->e", rel, rel))
         s_past = np.where(pair, s_pair, np.where(moving, rel_speed, sp_i))
         reach = np.where(moving, np.maximum(cap_i + sp_j, rel_speed), reach)
+        if sent is not None:
+            sent = sent - vref
         bound = _edge_limit(gap - h * was if was is not None else gap, vi_n - vref, s_past, reach,
-                            tau, a, a_max) + vref  # in the world frame
+                            tau, a, a_max, sent) + vref  # in the world frame
     starts, owner, seg = _segments(src)
     if not all_active:
         # Getting out of an unguarded vehicle's way may take more speed than the cap allows.

@@ -40,13 +40,13 @@ class Flight:
 def fly(
     positions: np.ndarray, velocities: np.ndarray, law: Law, params: GuardParams, *,
     latency_s: float, period_s: float, duration_s: float, obstacles: np.ndarray | None = None,
-    active: np.ndarray | None = None, substeps: int = 4, stateful: bool = True,
+    active: np.ndarray | None = None, substeps: int = 4, stateful: bool = True, pipeline: bool = False,
 ) -> Flight:
     pos = np.array(positions, dtype=float)
     vel = np.array(velocities, dtype=float)
     target = vel.copy()
     guarded = replace(params, delay_s=latency_s + period_s)
-    state = GuardState() if stateful else None
+    state = GuardState(period_s if pipeline else None) if stateful else None
     in_flight: list[tuple[float, np.ndarray]] = []
     h = period_s / substeps
     t = 0.0
@@ -122,17 +122,17 @@ def test_far_apart_commands_come_back_bit_for_bit(n, d, seed, delay) -> None:
 # --- 2. head-on, any speed, delays 0..1 s ----------------------------------------------------------
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     st.floats(0.5, 5.0), st.floats(0.0, 5.0), st.floats(0.0, 1.0),
-    st.sampled_from([0.02, 0.05, 0.1]), st.floats(0.0, 1.5),
+    st.sampled_from([0.02, 0.05, 0.1]), st.floats(0.0, 1.5), st.booleans(),
 )
-def test_head_on_pair_never_closer_than_min_separation(v1, v2, latency, period, offset) -> None:
+def test_head_on_pair_never_closer_than_min_separation(v1, v2, latency, period, offset, pipeline) -> None:
     d0 = 40.0
     pos = np.array([[-d0 / 2, 0.0], [d0 / 2, offset]])
     vel = np.array([[v1, 0.0], [-v2, 0.0]])
     flight = fly(pos, vel, constant(vel.copy()), P, latency_s=latency, period_s=period,
-                 duration_s=d0 / (v1 + v2) + 6.0)
+                 duration_s=d0 / (v1 + v2) + 6.0, pipeline=pipeline)
     assert flight.results[0].intervened.sum() == 0  # the start is far apart
     assert flight.min_distance_m >= P.min_separation_m - TOL_M
     assert any(r.intervened.any() for r in flight.results)  # it took the guard (stop or slide by)
@@ -209,10 +209,26 @@ def test_random_flock_with_random_commands_never_collides(seed, dims, latency) -
         tick[0] += 1
         return commands[(tick[0] // 15) % len(commands)]
 
-    flight = fly(pos, np.zeros_like(pos), law, params, latency_s=latency, period_s=0.05,
-                 duration_s=15.0, obstacles=obstacles)
-    assert flight.min_distance_m >= params.min_separation_m - TOL_M
-    assert flight.min_obstacle_m >= params.min_separation_m - TOL_M
+    for pipeline in (False, True):
+        flight = fly(pos, np.zeros_like(pos), law, params, latency_s=latency, period_s=0.05,
+                     duration_s=15.0, obstacles=obstacles, pipeline=pipeline)
+        assert flight.min_distance_m >= params.min_separation_m - TOL_M
+        assert flight.min_obstacle_m >= params.min_separation_m - TOL_M
+        tick[0] = 0
+
+
+@pytest.mark.parametrize("latency", [0.85, 1.0])
+def test_knowing_the_pipeline_lets_a_flock_fly_faster_at_long_delays(latency) -> None:
+    side = 4
+    pos = np.array([(i % side, i // side) for i in range(side * side)], float) * 6.0
+    vel = np.tile([0.0, 0.0], (side * side, 1))
+    law = constant(np.tile([3.0, 0.0], (side * side, 1)))
+    speeds = []
+    for pipeline in (False, True):
+        flight = fly(pos, vel, law, P, latency_s=latency, period_s=0.05, duration_s=10.0, pipeline=pipeline)
+        assert flight.min_distance_m >= P.min_separation_m - TOL_M
+        speeds.append(np.linalg.norm(flight.velocities, axis=1).mean())
+    assert speeds[1] > speeds[0] + 0.3
 
 
 # --- an unguarded vehicle drifting in -------------------------------------------------------------
@@ -373,6 +389,11 @@ def test_pair_held_at_the_margin_does_not_toggle() -> None:
     assert _toggles(without) > 20  # the situation does chatter without memory
     assert _toggles(flags) <= 1
     assert with_state.interventions[0] == sum(flags)
+
+
+def test_period_must_be_positive() -> None:
+    with pytest.raises(ParamsError, match="period_s"):
+        GuardState(0.0)
 
 
 def test_same_inputs_every_tick_give_the_same_decision() -> None:
