@@ -148,9 +148,12 @@ async def test_lost_ack_with_the_effect_in_telemetry_is_success_without_a_resend
             FakeAutopilot._policy(fake, msg)  # the vehicle arms; its ACK is lost
 
         fake.ack_policy = execute_silently
+        # The armed bit comes in the 5 Hz heartbeat: wait for the ACK well past one heartbeat
+        # period, so the claim tested is "seen in telemetry before the resend, no resend".
         attempt, detail = await confirmed_command(
-            net, 1, ARM, (1.0,), arm_confirmation(s), timeout_s=2.0, retries=3, **FAST
-        )
+            net, 1, ARM, (1.0,), arm_confirmation(s), timeout_s=2.0, retries=3,
+            **{**FAST, "ack_timeout_s": 0.8},
+        )  # fmt: skip
         assert attempt == 1 and s.armed
         assert detail == "attempt 1: no COMMAND_ACK (1 sent), but telemetry shows it done"
         assert len(_of(fake, ARM)) == 1
