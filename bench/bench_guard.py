@@ -19,13 +19,11 @@ import argparse
 import functools
 import json
 import math
-import statistics
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from bench.bench_flocking import median_s
 from swarmctl.guard import GuardParams, GuardResult, GuardState, guard
 
 SPACING_M = 6.0     # lattice spacing of the flock (nearest neighbours 4-8 m apart)
@@ -56,23 +54,6 @@ def tick(case: dict[str, np.ndarray], params: GuardParams, state: GuardState | N
     uncertainty = 0.3 + np.sqrt(np.einsum("...d,...d->...", case["vel"], case["vel"])) * 0.02
     return guard(predicted, case["vel"], case["cmd"], params, uncertainty_m=uncertainty,
                  obstacles=case["obstacles"], state=state)
-
-
-def median_s(fn: Callable[[], object], repeat: int) -> float:
-    fn()  # warm up
-    times = []
-    for _ in range(repeat):
-        inner = 1
-        while True:
-            t0 = time.perf_counter()
-            for _ in range(inner):
-                fn()
-            dt = time.perf_counter() - t0
-            if dt > 0.05 or inner >= 64:
-                break
-            inner *= 4
-        times.append(dt / inner)
-    return statistics.median(times)
 
 
 def main() -> None:
