@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmctl.estimator import CommandHistory, Estimate, predict
 from swarmctl.flocking import FlockOutput, compute
 from swarmctl.frames import GeoPoint, ned_from_geodetic
 from swarmctl.guard import GuardParams, GuardState, guard
@@ -158,23 +159,9 @@ class TickRecord:
 
 EventSink = Callable[[FlockVehicle, Event], None]
 
+# The separation check counts each vehicle's reported GNSS error (1 sigma) this many times.
+_CHECK_SIGMAS = 3.0
 _PARKED_NE_M = 1.0e7  # where vehicles without a position are put for the guard (far from all)
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """Where each vehicle is now and when a setpoint sent now acts (constant velocity).
-
-    Assumes the velocity in the sample holds over the sample's age plus the command
-    delay: good for a flock at cruise, wrong by up to a/2 t^2 while a vehicle brakes or
-    turns, which the uncertainty carries. ``age_s`` is capped at the stale limit.
-    """
-
-    age_s: FloatArray  # (N,) age of the newest position sample (TIMESYNC-mapped)
-    delay_s: FloatArray  # (N,) one-way latency (RTT/2) + a control period + the autopilot's response
-    now_ned_m: FloatArray  # (N, 3) predicted to now
-    effect_ned_m: FloatArray  # (N, 3) predicted to when the setpoint acts
-    uncertainty_m: FloatArray  # (N,) position error of now_ned_m
 
 
 class ControlLoop:
@@ -197,8 +184,12 @@ class ControlLoop:
         self.period_s = 1.0 / mission.control_rate_hz
         self.ticks = 0
         self.last_tick_s: float | None = None  # controller time of the last completed tick
-        self.guard_state = GuardState()
+        self.guard_state = GuardState(period_s=self.period_s)  # every tick's commands are sent
         self.guard_interventions = 0
+        fs = mission.failsafe
+        # Long enough for the oldest sample the estimator uses (older ones are stale).
+        self.sent_history = CommandHistory(len(self.vehicles), self.period_s,
+                                           fs.stale_after_s + fs.response_s + 3.0)  # fmt: skip
         self._park_offsets = np.column_stack([np.arange(len(self.vehicles)) * 1.0e4,
                                               np.zeros(len(self.vehicles))])  # fmt: skip
         self.flocking = False
@@ -295,14 +286,19 @@ class ControlLoop:
             sent = self.network.send_velocities_ned(
                 [self.vehicles[i].state.system_id for i in idx], command[idx].tolist()
             )
+            delivered = np.zeros(n, dtype=bool)
             for i, ok in zip(idx.tolist(), sent, strict=True):
                 if ok:
                     self.vehicles[i].setpoints_sent += 1
+                    delivered[i] = True
+            self.sent_history.record(now, command, delivered)
+        else:
+            self.sent_history.record(now, command, np.zeros(n, dtype=bool))
 
         if self.flocking and active.any():
             self._progress(pos, active)
             self._metrics(pos, active)
-        self._separation(est.now_ned_m, est.uncertainty_m, active)
+        self._separation(est.now_ned_m, self._check_uncertainty(est), active)
         record = TickRecord(now, pos, vel, command, active, out, target, self.waypoint_index)
         self.last_record = record
         for hook in self.tick_hooks:
@@ -354,6 +350,16 @@ class ControlLoop:
         else:
             seen.stale, seen.fresh_since = False, None
 
+    def _check_uncertainty(self, est: Estimate) -> FloatArray:
+        """The estimate's uncertainty with the GNSS error at 3 sigma of what each vehicle reports.
+
+        The guard plans with ``failsafe.position_error_m``; a conflict is only reported
+        when certain, so here the reported accuracy (GPS_RAW_INT.h_acc) counts in full.
+        """
+        fs = self.mission.failsafe
+        sigma = np.array([fv.state.gps_h_acc_m or 0.0 for fv in self.vehicles])
+        return est.uncertainty_m + np.maximum(_CHECK_SIGMAS * sigma - fs.position_error_m, 0.0)
+
     def _separation(self, pos: FloatArray, uncertainty_m: FloatArray, active: NDArray[np.bool_]) -> None:
         """A conflict is reported only when certain: closer than the limit even at the far
         ends of both position errors (GNSS noise alone must never raise one)."""
@@ -385,27 +391,28 @@ class ControlLoop:
         return np.array([wp.north_m, wp.east_m])
 
     def estimate(self, now: float, pos: FloatArray, vel: FloatArray, have: NDArray[np.bool_]) -> Estimate:
-        """Constant-velocity prediction from each sample's age (see :class:`Estimate`)."""
+        """Constant-velocity prediction from each sample's age, bounded by the commands sent."""
         fs = self.mission.failsafe
         n = len(self.vehicles)
         age = np.zeros(n)
         down = np.full(n, self.period_s + fs.response_s)  # the setpoint's way to the vehicle
         clock_err = np.zeros(n)
+        fastest = np.zeros(n)  # the fastest way out: half the smallest round trip
         for i, fv in enumerate(self.vehicles):
             s = fv.state
             if have[i]:
                 age[i] = min(max(s.position_age_s(now), 0.0), fs.stale_after_s)
-            if s.rtt_s is not None:
-                down[i] += 0.5 * s.rtt_s
+            # A setpoint's way out: half the slowest recent round trip, so jitter is covered.
+            worst_rtt = s.timesync.worst_rtt_s
+            if worst_rtt is not None:
+                down[i] += 0.5 * worst_rtt
+                fastest[i] = 0.5 * (s.timesync.best_rtt_s or 0.0)
             # None: no TIMESYNC answers, ages from arrival (they miss the link's minimum latency)
             err = s.timesync.uncertainty_s
             clock_err[i] = 0.0 if err is None else min(err, fs.stale_after_s)
-        speed = np.linalg.norm(vel, axis=-1)
-        now_ned = pos + vel * age[:, None]
-        effect = now_ned + vel * down[:, None]
-        # GNSS error + speed x (error of the age) + what braking or accelerating does meanwhile.
-        unc = fs.position_error_m + speed * clock_err + 0.5 * fs.max_decel_m_s2 * age * age
-        return Estimate(age, down, now_ned, effect, unc)
+        return predict(pos, vel, age, down, clock_error_s=clock_err, position_error_m=fs.position_error_m,
+                       max_accel_m_s2=fs.max_decel_m_s2, history=self.sent_history, now_s=now,
+                       fastest_way_out_s=fastest)  # fmt: skip
 
     def _guard(
         self, est: Estimate, vel: FloatArray, command: FloatArray, active: NDArray[np.bool_],

@@ -253,6 +253,11 @@ class TimesyncEstimator:
         return min(s.rtt_s for s in self._samples) if self._samples else None
 
     @property
+    def worst_rtt_s(self) -> float | None:
+        """Largest round trip in the window: with jitter, a bound on a command's way out is half of it."""
+        return max(s.rtt_s for s in self._samples) if self._samples else None
+
+    @property
     def uncertainty_s(self) -> float | None:
         """Worst-case error of ``offset_s`` given the TIMESYNC bounds; None for the fallback,
         whose error (the link's unknown minimum latency) it cannot bound."""
