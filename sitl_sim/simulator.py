@@ -568,6 +568,8 @@ class Simulator:
             home_alt_m=home_alt,
             accel_ned=self._accel,
             ranges_m=ranges,
+            # What a receiver reports: the noise's std, or a good fix's 0.1 m without noise.
+            h_acc_m=np.maximum(self.gps_noise_std_m, 0.1),
         )
 
     def _home_alts(self) -> FloatArray:

@@ -73,6 +73,7 @@ class Snapshot:
     home_alt_m: FloatArray  # (N,) AMSL of each vehicle's home
     accel_ned: FloatArray
     ranges_m: FloatArray | None  # (N, 72) or None
+    h_acc_m: FloatArray  # (N,) the GNSS position error reported in GPS_RAW_INT.h_acc (1 sigma)
 
 
 def _battery_fraction(ap: Autopilot) -> float:
@@ -182,6 +183,8 @@ def build_message(
                 int(np.hypot(*snap.local_velocity[i][:2]) * 100),
                 65535,
                 12,
+                h_acc=round(snap.h_acc_m[i] * 1000),
+                v_acc=round(1.5 * snap.h_acc_m[i] * 1000),
             )
         )
     if name == "HOME_POSITION":

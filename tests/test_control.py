@@ -241,6 +241,23 @@ def test_a_conflict_within_the_position_error_is_not_reported():
     assert sorted(e[0] for e in events if e[1] is EventKind.SEPARATION_BREACH) == ["v1", "v2"]
 
 
+def test_the_reported_gnss_accuracy_keeps_noise_from_raising_a_conflict():
+    """GPS_RAW_INT.h_acc 1.5 m (1 sigma) counts at 3 sigma in the check, whatever position_error_m says."""
+    clock = _Clock()
+    events: list[tuple[str, EventKind, str | None]] = []
+    where = [(0, 0, -10), (0, 0.3, -10), (9, 0, -10)]
+    mission = _mission(failsafe={"min_separation_m": 2.0, "position_error_m": 0.5})
+    loop = _loop(mission, clock, where, events=events)
+    loop.tick(clock.now())
+    assert sorted(e[0] for e in events if e[1] is EventKind.SEPARATION_BREACH) == ["v1", "v2"]
+    events.clear()
+    noisy = _loop(mission, clock, where, events=events)
+    for fv in noisy.vehicles:
+        fv.state.gps_h_acc_m = 1.5
+    noisy.tick(clock.now())
+    assert not [e for e in events if e[1] is EventKind.SEPARATION_BREACH]
+
+
 def test_the_guard_brakes_a_head_on_pair_and_counts_it():
     clock = _Clock()
     mission = _mission(

@@ -45,6 +45,7 @@ _STREAMS_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 2.0,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,  # h_acc: the GNSS error the separation check allows for
     mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.0,  # 0 = stop the stream (autopilots send it by default)
 }
 # Sensors that must be healthy when present: gyro, accel, GPS.

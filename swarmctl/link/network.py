@@ -171,6 +171,12 @@ def _handle_sys_status(net: Network, v: VehicleState, msg: MavMessage, _: Any) -
     v.sensors_health = msg.onboard_control_sensors_health
 
 
+def _handle_gps_raw(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    # h_acc is a MAVLink 2 extension (mm); 0 when absent or not known.
+    h_acc_mm = getattr(msg, "h_acc", 0) or 0
+    v.gps_h_acc_m = h_acc_mm * 1e-3 if h_acc_mm > 0 else None
+
+
 def _handle_home(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
     v.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
 
@@ -233,6 +239,7 @@ _HANDLERS: dict[int, _Handler] = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _handle_local_position,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _handle_extended_sys_state,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: _handle_sys_status,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: _handle_gps_raw,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: _handle_home,
     mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _handle_origin,
     mavlink.MAVLINK_MSG_ID_ATTITUDE: _handle_attitude,

@@ -118,6 +118,7 @@ class VehicleState:
     ekf_origin: tuple[float, float, float] | None = None  # from GPS_GLOBAL_ORIGIN
     yaw_rad: float | None = None
     sensors_health: int = 0
+    gps_h_acc_m: float | None = None  # GPS_RAW_INT.h_acc (1 sigma); None: not reported
     sensors_present: int = 0
     sensed: SensedRanges | None = None
     status_texts: list[str] = field(default_factory=list)
