@@ -161,6 +161,8 @@ EventSink = Callable[[FlockVehicle, Event], None]
 
 # The separation check counts each vehicle's reported GNSS error (1 sigma) this many times.
 _CHECK_SIGMAS = 3.0
+# ... and the guard this many times (independent errors beyond it are not planned for).
+_GUARD_SIGMAS = 1.0
 _PARKED_NE_M = 1.0e7  # where vehicles without a position are put for the guard (far from all)
 
 
@@ -298,7 +300,7 @@ class ControlLoop:
         if self.flocking and active.any():
             self._progress(pos, active)
             self._metrics(pos, active)
-        self._separation(est.now_ned_m, self._check_uncertainty(est), active)
+        self._separation(est.now_ned_m, self._reported_uncertainty(est, _CHECK_SIGMAS), active)
         record = TickRecord(now, pos, vel, command, active, out, target, self.waypoint_index)
         self.last_record = record
         for hook in self.tick_hooks:
@@ -350,15 +352,16 @@ class ControlLoop:
         else:
             seen.stale, seen.fresh_since = False, None
 
-    def _check_uncertainty(self, est: Estimate) -> FloatArray:
-        """The estimate's uncertainty with the GNSS error at 3 sigma of what each vehicle reports.
+    def _reported_uncertainty(self, est: Estimate, sigmas: float) -> FloatArray:
+        """The estimate's uncertainty with the GNSS error at least ``sigmas`` x what each vehicle reports.
 
-        The guard plans with ``failsafe.position_error_m``; a conflict is only reported
-        when certain, so here the reported accuracy (GPS_RAW_INT.h_acc) counts in full.
+        The estimate carries ``failsafe.position_error_m``; where a vehicle reports a larger
+        error (GPS_RAW_INT.h_acc, 1 sigma) that counts instead: at 1 sigma for the guard,
+        at 3 for the separation check (a conflict is only reported when certain).
         """
         fs = self.mission.failsafe
         sigma = np.array([fv.state.gps_h_acc_m or 0.0 for fv in self.vehicles])
-        return est.uncertainty_m + np.maximum(_CHECK_SIGMAS * sigma - fs.position_error_m, 0.0)
+        return est.uncertainty_m + np.maximum(sigmas * sigma - fs.position_error_m, 0.0)
 
     def _separation(self, pos: FloatArray, uncertainty_m: FloatArray, active: NDArray[np.bool_]) -> None:
         """A conflict is reported only when certain: closer than the limit even at the far
@@ -433,8 +436,9 @@ class ControlLoop:
             delay_s=float(est.delay_s[part].max()) if part.any() else self.period_s,
             max_speed_m_s=self.mission.flocking.params.max_speed,
         )
+        unc = np.where(flying, self._reported_uncertainty(est, _GUARD_SIGMAS), 0.0)
         res = guard(
-            pos2, vel2, command[:, :2], params, uncertainty_m=np.where(flying, est.uncertainty_m, 0.0),
+            pos2, vel2, command[:, :2], params, uncertainty_m=unc,
             obstacles=self.known_obstacles_ne_m if self.known_obstacles_ne_m.size else None,
             active=part, state=self.guard_state,
         )  # fmt: skip

@@ -33,6 +33,7 @@ class VehicleSnapshot:
     # through the vehicle's TIMESYNC offset) and the newest TIMESYNC round trip; None: unknown.
     telemetry_age_s: float | None = None
     rtt_s: float | None = None
+    guard_interventions: int = 0  # control ticks in which the separation guard changed its command
 
     @property
     def speed_m_s(self) -> float:

@@ -427,6 +427,7 @@ class Flight:
                     arrived=fv.arrived,
                     telemetry_age_s=None if s.global_position is None else s.position_age_s(now),
                     rtt_s=s.rtt_s,
+                    guard_interventions=fv.guard_interventions,
                 )
             )
         return SwarmSnapshot(

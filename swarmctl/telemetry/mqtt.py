@@ -338,6 +338,7 @@ def vehicle_payload(v: VehicleSnapshot, time_s: float) -> str:
         "heartbeat_age_s": v.heartbeat_age_s,
         "telemetry_age_s": v.telemetry_age_s,
         "rtt_s": v.rtt_s,
+        "guard_interventions": v.guard_interventions,
         "stale": v.stale,
         "lost": v.lost,
         "crashed": v.crashed,
