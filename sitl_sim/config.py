@@ -134,6 +134,10 @@ class SimConfig:
     obstacle_specs: tuple[Mapping[str, Any], ...] = ()
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     wind_gust_std_m_s: float = 0.0
+    # The autopilot's velocity loop rejects wind with its integrator (PX4
+    # PositionControl::_velocityControl, _vel_int): the wind it has not yet taken out
+    # decays with this time constant; 0 = no rejection (the vehicle drifts with the air).
+    wind_rejection_s: float = 1.0
     speedup: float = 1.0
     sim_rate_hz: float = 50.0
     seed: int = 0
@@ -435,6 +439,7 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
             obstacle_specs=tuple(specs or ()),
             wind_ned_m_s=top.vector3("wind_ned_m_s", (0.0, 0.0, 0.0), allow_two=True),
             wind_gust_std_m_s=top.number("wind_gust_std_m_s", 0.0, minimum=0.0),
+            wind_rejection_s=top.number("wind_rejection_s", 1.0, minimum=0.0, maximum=60.0),
             speedup=top.number("speedup", 1.0),
             sim_rate_hz=top.number("sim_rate_hz", 50.0),
             seed=top.integer("seed", 0, minimum=0, maximum=2**31 - 1),

@@ -126,6 +126,7 @@ class Simulator:
         self._vehicle_faults: dict[int, LinkFault] = {}
         self._task: asyncio.Task[None] | None = None
         self._accel = np.zeros((n, 3))
+        self._wind_taken_out = np.zeros((n, 3))  # the wind each velocity loop has integrated away
         self._ranges: FloatArray | None = None
         self._ranges_time = -math.inf
 
@@ -480,6 +481,7 @@ class Simulator:
         grounded_idle = on_ground & (cmd[:, 2] >= 0.0)
         wind_arr = np.broadcast_to(wind, (self.n, 3)).copy()
         wind_arr[grounded_idle] = 0.0
+        wind_arr = self._unrejected_wind(wind_arr, grounded_idle)
         old_v = f.velocity_ned_m_s
         new = self.dynamics.step(
             KinematicState(f.position_ned_m, old_v), cmd, self.dt_s, wind_m_s=wind_arr, moving=moving
@@ -544,6 +546,21 @@ class Simulator:
             idx_list = list(hits)
             pos[idx_list, 2] = 0.0  # it falls and stays down
             f.velocity_ned_m_s[idx_list] = 0.0
+
+    def _unrejected_wind(self, wind: FloatArray, grounded: NDArray[np.bool_]) -> FloatArray:
+        """What of the wind still moves each vehicle: its velocity loop integrates the rest away.
+
+        The integrator follows the wind (the part each vehicle feels) with the time
+        constant ``wind_rejection_s``, so a steady wind is rejected, a gust mostly is not;
+        it is reset on the ground.
+        """
+        tau = self.config.wind_rejection_s
+        if tau <= 0.0:
+            return wind
+        k = 1.0 - math.exp(-self.dt_s / tau)
+        self._wind_taken_out += k * (wind - self._wind_taken_out)
+        self._wind_taken_out[grounded] = 0.0
+        return wind - self._wind_taken_out
 
     def _snapshot(self, now: float, need_ranges: bool) -> Snapshot:
         f = self.fleet

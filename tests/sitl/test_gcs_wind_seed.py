@@ -31,10 +31,24 @@ async def test_gcs_port_carries_every_vehicle_and_routes_commands(make_sim: Fact
 async def test_wind_pushes_a_hovering_vehicle_not_a_parked_one(make_sim: Factory) -> None:
     sim, client = await make_sim(config(vehicles=2, flavour="ardupilot", wind_ned_m_s=(2.0, 0.0, 0.0)))
     await fly_up(sim, client, 1, port=sim.vehicle_ports[0])
-    await sim.advance(5.0)
-    # the position hold fights the wind with a proportional gain: it settles downwind
-    assert sim.truth(1).position_ned_m[0] > 1.0
+    drift = []
+    for _ in range(50):
+        await sim.advance(0.2)
+        drift.append(sim.truth(1).position_ned_m[0])
+    # the wind pushes it downwind at first; the velocity loop's integrator then takes the
+    # steady wind out (wind_rejection_s) and the position hold brings it back
+    assert 0.1 < max(drift) < 0.5  # without the integrator: over 1 m (below)
+    assert drift[-1] < max(drift)
     assert sim.truth(2).position_ned_m == (0.0, 10.0, 0.0)
+
+
+async def test_without_wind_rejection_the_vehicle_drifts_with_the_air(make_sim: Factory) -> None:
+    sim, client = await make_sim(config(vehicles=1, flavour="ardupilot", wind_ned_m_s=(2.0, 0.0, 0.0),
+                                        wind_rejection_s=0.0))  # fmt: skip
+    await fly_up(sim, client, 1, port=sim.vehicle_ports[0])
+    await sim.advance(5.0)
+    # the position hold alone fights it with a proportional gain: it settles downwind
+    assert sim.truth(1).position_ned_m[0] > 1.0
 
 
 def _trajectory(seed: int) -> np.ndarray:
