@@ -161,8 +161,6 @@ EventSink = Callable[[FlockVehicle, Event], None]
 
 # The separation check counts each vehicle's reported GNSS error (1 sigma) this many times.
 _CHECK_SIGMAS = 3.0
-# ... and the guard this many times (independent errors beyond it are not planned for).
-_GUARD_SIGMAS = 1.0
 _PARKED_NE_M = 1.0e7  # where vehicles without a position are put for the guard (far from all)
 
 
@@ -356,8 +354,9 @@ class ControlLoop:
         """The estimate's uncertainty with the GNSS error at least ``sigmas`` x what each vehicle reports.
 
         The estimate carries ``failsafe.position_error_m``; where a vehicle reports a larger
-        error (GPS_RAW_INT.h_acc, 1 sigma) that counts instead: at 1 sigma for the guard,
-        at 3 for the separation check (a conflict is only reported when certain).
+        error (GPS_RAW_INT.h_acc, 1 sigma) that counts instead: ``failsafe.gnss_sigmas``
+        times for the guard, 3 times for the separation check (a conflict is only reported
+        when certain).
         """
         fs = self.mission.failsafe
         sigma = np.array([fv.state.gps_h_acc_m or 0.0 for fv in self.vehicles])
@@ -436,7 +435,7 @@ class ControlLoop:
             delay_s=float(est.delay_s[part].max()) if part.any() else self.period_s,
             max_speed_m_s=self.mission.flocking.params.max_speed,
         )
-        unc = np.where(flying, self._reported_uncertainty(est, _GUARD_SIGMAS), 0.0)
+        unc = np.where(flying, self._reported_uncertainty(est, fs.gnss_sigmas), 0.0)
         res = guard(
             pos2, vel2, command[:, :2], params, uncertainty_m=unc,
             obstacles=self.known_obstacles_ne_m if self.known_obstacles_ne_m.size else None,

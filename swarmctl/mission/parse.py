@@ -247,6 +247,7 @@ def _failsafe(sec: Section | None) -> FailsafeSpec:
                                   exclusive_minimum=True, maximum=50.0),
         response_s=sec.number("response_s", d.response_s, minimum=0.0, maximum=10.0),
         position_error_m=sec.number("position_error_m", d.position_error_m, minimum=0.0, maximum=100.0),
+        gnss_sigmas=sec.number("gnss_sigmas", d.gnss_sigmas, minimum=0.0, maximum=10.0),
     )
     sec.finish()
     return spec

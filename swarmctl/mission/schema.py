@@ -137,6 +137,7 @@ class FailsafeSpec:
     max_decel_m_s2: float = 3.0           # what a vehicle brakes with, planned on
     response_s: float = 0.3               # the autopilot's velocity response (time constant)
     position_error_m: float = 0.5         # GNSS/EKF position error assumed for every vehicle
+    gnss_sigmas: float = 2.0              # the guard plans with this many x a reported GPS_RAW_INT.h_acc
 
 
 @dataclass(frozen=True)
