@@ -8,9 +8,10 @@ near the velocities, 0.3 m + 2 % of the speed of position uncertainty) among up 
 obstacle points at least 4 m from the lattice, default parameters (2 m separation,
 0.15 s delay) with a GuardState; the same at N = 250 with a 1 s delay; a batch of 200
 episodes x 10 vehicles. Prints a table (median, the share of vehicles whose command the
-guard changed, the median speed limit) and optionally writes JSON.
+guard changed, the median speed limit), whether the 250-vehicle cases meet the target,
+and optionally writes JSON (keep generated results out of the repository: write to /tmp).
 
-    python -m bench.bench_guard [--repeat 9] [--json bench/results/guard.json]
+    python -m bench.bench_guard [--repeat 9] [--json /tmp/guard.json]
 """
 
 from __future__ import annotations
@@ -79,9 +80,10 @@ def main() -> None:
     print(f"{'case':<20} {'median ms/tick':>15} {'changed':>8} {'median limit m/s':>17}")
     for r in rows:
         print(f"{r['case']:<20} {r['ms']:>15.3f} {r['changed']:>8.0%} {r['limit_m_s']:>17.2f}")
-    at_250 = next(r for r in rows if r["case"] == "N=250")
-    ok = float(at_250["ms"]) < TARGET_MS  # type: ignore[arg-type]
-    print(f"target: < {TARGET_MS:g} ms at N=250: {'met' if ok else 'NOT met'}")
+    for r in rows:
+        if str(r["case"]).startswith("N=250"):
+            ok = float(r["ms"]) < TARGET_MS  # type: ignore[arg-type]
+            print(f"target: < {TARGET_MS:g} ms at {r['case']}: {'met' if ok else 'NOT met'}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=2))

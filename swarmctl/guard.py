@@ -59,10 +59,11 @@ edge (vehicle i, neighbour or obstacle point j), ``n`` the unit vector from i to
   so a pair held at the margin does not toggle brake/go each tick.
 
 Each vehicle's edges are searched within its own radius, beyond which no limit can
-bind its command or velocity and no gap is its nearest (sized from the nearest
-distances first): the dense distance array for up to ``DENSE_MAX_N`` vehicles and for
-batches, a cKDTree per episode above. Far from everything the law's command comes
-back bit for bit.
+bind its command or velocity and no gap is its nearest: one search per call keeps the
+pairs within what the largest speed cap could need (the dense distance array, with the
+obstacle points as more columns, for up to ``DENSE_MAX_N`` vehicles and for batches; one
+cKDTree query per episode above), and the nearest distances it finds size each radius.
+Far from everything the law's command comes back bit for bit.
 
 The guarantee holds for the model the tests fly: positions within ``uncertainty_m`` of
 the given ones, velocities as given, a velocity loop that accelerates and brakes with
@@ -121,6 +122,11 @@ BRAKE_SHARE = 1.0 / math.sqrt(1.0 + TURN_RATIO**2)
 _RESIDUAL_M_S = 1e-9
 # Gaps below this count as none (their squares underflow in the closed form).
 _TINY_GAP_M = 1e-12
+# Dense distance arrays are computed this many entries at a time (a block the cache holds).
+_BLOCK = 16_384
+# Up to this many vehicles left after the feet on one hyperplane, the meets of two are tried
+# before the full search of candidates (which costs about as much for a few as for many).
+_MEET_ROWS = 64
 # A bound no command reaches (padding in the projection).
 _FAR_M_S = 1e12
 # Relative slack on the relevance radius, so float rounding at the boundary never drops
@@ -265,7 +271,16 @@ def _speed_limit(gap: FloatArray, tau: float, a: float) -> FloatArray:
     g = np.where(gap > _TINY_GAP_M, gap, 0.0)
     den = tau + np.sqrt(tau * tau + (2.0 / a) * g)
     with np.errstate(invalid="ignore", divide="ignore"):
+        if tau > 0.0:  # then den >= tau > 0
+            return 2.0 * g / den
         return np.where(den > 0.0, 2.0 * g / np.where(den > 0.0, den, 1.0), 0.0)
+
+
+def _speed_limit_one(gap: float, tau: float, a: float) -> float:
+    """:func:`_speed_limit` of one gap, in floats (the same operations, so the same bits)."""
+    g = gap if gap > _TINY_GAP_M else 0.0
+    den = tau + math.sqrt(tau * tau + (2.0 / a) * g)
+    return 2.0 * g / den if den > 0.0 else 0.0
 
 
 def _edge_limit(gap: FloatArray, v0: FloatArray, s_past: FloatArray, speed: FloatArray,
@@ -299,146 +314,302 @@ def _edge_limit(gap: FloatArray, v0: FloatArray, s_past: FloatArray, speed: Floa
     return np.minimum(steady, brake)
 
 
+Vec = tuple[FloatArray, ...]  # vectors (or points) one coordinate at a time: D arrays of one shape
+
+
+def _cols(x: FloatArray) -> Vec:
+    """The coordinates of (M, D) points or vectors, one contiguous (M,) array each."""
+    return tuple(np.ascontiguousarray(x.T))
+
+
+def _take(v: Vec, idx: IntArray) -> Vec:
+    if len(v) == 2:
+        return v[0][idx], v[1][idx]
+    return tuple(x[idx] for x in v)
+
+
+def _dot(a: Vec, b: Vec) -> FloatArray:
+    """``sum_k a_k b_k``, summed in the order np.einsum("...d,...d->...") sums contiguous arrays.
+
+    Elementwise products and sums cost less than einsum on the guard's small arrays, and
+    give the same bits (for D = 2 and 3; einsum itself for other D).
+    """
+    if len(a) == 2:
+        return a[0] * b[0] + a[1] * b[1]
+    if len(a) == 3:
+        return (a[0] * b[0] + a[2] * b[2]) + a[1] * b[1]
+    if len(a) == 1:
+        return a[0] * b[0]
+    sa = np.stack(np.broadcast_arrays(*a), axis=-1)
+    sb = np.stack(np.broadcast_arrays(*b), axis=-1)
+    return np.asarray(np.einsum("...d,...d->...", sa, sb))
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    """The cross product of 3-vectors, as np.cross computes it."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _differs(a: Vec, b: Vec) -> BoolArray:
+    out: BoolArray = a[0] != b[0]
+    for x, y in zip(a[1:], b[1:], strict=True):
+        out |= x != y
+    return out
+
+
+def _sum_sq(off: list[FloatArray], out: FloatArray) -> None:
+    """``out = sum_k off_k^2``, summed as _dot sums it (the differences are overwritten)."""
+    if len(off) > 3:
+        out[...] = _dot(tuple(off), tuple(off))
+        return
+    for o in off:
+        np.multiply(o, o, out=o)
+    if len(off) == 1:
+        out[...] = off[0]
+        return
+    if len(off) == 3:
+        off = [off[0], off[2], off[1]]
+    np.add(off[0], off[1], out=out)
+    for o in off[2:]:
+        out += o
+
+
+def _dense_pairs(X: Vec, b: int, n: int, obstacles: Vec, reach: FloatArray, reach_o: FloatArray, du: float
+                 ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
+    """The (vehicle, vehicle or obstacle point) pairs within reach, from the dense distance array.
+
+    Each vehicle's columns are the N vehicles of its episode, then the K obstacle points.
+    Returns each vehicle's squared distance to its nearest neighbour and to its nearest
+    obstacle point (flat), and for the pairs that can be closer than ``max(reach[i],
+    nearest[i] + du)`` (vehicles) or ``max(reach_o[i], nearest obstacle)`` (obstacle
+    points), up to the radius slack and a little more (one threshold per block), their
+    index ``(e * N + i) * (N + K) + column``, ascending, and their squared distance.
+    Computed ``_BLOCK`` entries at a time, whole episodes or rows of one, so that the
+    differences stay in the cache: memory traffic, not arithmetic, is what costs here.
+    """
+    k = obstacles[0].size
+    w = n + k
+    near2 = np.empty(b * n)
+    near2_o = np.full(b * n, np.inf)
+    found: list[IntArray] = []
+    values: list[FloatArray] = []
+    col_thr = np.empty(w)
+
+    def threshold(lim: float) -> float:
+        return (lim * _RADIUS_SLACK + 1e-9) ** 2 if math.isfinite(lim) else math.inf
+
+    def collect(blk: FloatArray, r0: int, r1: int) -> None:
+        # blk: (r1 - r0, w) squared distances of flat rows r0..r1-1, the diagonal inf.
+        np.min(blk[:, :n], axis=1, out=near2[r0:r1])
+        thr = threshold(float(np.max(np.maximum(reach[r0:r1], np.sqrt(near2[r0:r1].max()) + du))))
+        if k:
+            np.min(blk[:, n:], axis=1, out=near2_o[r0:r1])
+            col_thr[:n] = thr
+            col_thr[n:] = threshold(float(np.max(np.maximum(reach_o[r0:r1], np.sqrt(near2_o[r0:r1].max())))))
+            f = (blk < col_thr).reshape(-1).nonzero()[0]
+        else:
+            f = (blk < thr).reshape(-1).nonzero()[0]
+        found.append(f + r0 * w)
+        values.append(blk.reshape(-1)[f])
+
+    rows = max(1, _BLOCK // w)
+    if rows >= n:
+        per = max(1, rows // n)
+        xb = [x.reshape(b, n) for x in X]
+        cols = [np.concatenate([x, np.broadcast_to(o, (b, k))], axis=1)
+                for x, o in zip(xb, obstacles, strict=True)]
+        for e0 in range(0, b, per):
+            e1 = min(b, e0 + per)
+            blk = np.empty((e1 - e0, n, w))
+            _sum_sq([c[e0:e1, None, :] - x[e0:e1, :, None] for c, x in zip(cols, xb, strict=True)], blk)
+            blk.reshape(e1 - e0, n * w)[:, :n * w:w + 1] = np.inf
+            collect(blk.reshape((e1 - e0) * n, w), e0 * n, e1 * n)
+    else:
+        ones_n, ones_w = np.ones(n), np.ones(w)
+        for e in range(b):
+            xe = [x[e * n:(e + 1) * n] for x in X]
+            # [i, j] = column_j - x_i as a product of (N, 2) and (2, N + K) arrays: one rounding,
+            # as the subtraction has, and faster than broadcasting a column.
+            left = [np.stack([ones_n, -x], axis=1) for x in xe]
+            right = [np.stack([np.concatenate([x, o]), ones_w]) for x, o in zip(xe, obstacles, strict=True)]
+            for s in range(0, n, rows):
+                t = min(n, s + rows)
+                blk = np.empty((t - s, w))
+                _sum_sq([lt[s:t] @ rt for lt, rt in zip(left, right, strict=True)], blk)
+                blk.reshape(-1)[s:(t - s) * w:w + 1] = np.inf
+                collect(blk, e * n + s, e * n + t)
+    return near2, near2_o, np.concatenate(found), np.concatenate(values)
+
+
 @dataclass
 class _Edges:
     src: IntArray      # flat vehicle index (episode * N + i), non-decreasing
     obj: IntArray      # object in the episode: vehicle j < N, or N + obstacle row
-    offset: FloatArray  # (E, D) object - vehicle
-    dist: FloatArray    # (E,)
+    dst: IntArray      # flat index of the neighbour (episode * N + j); any for obstacle points
+    offset: Vec        # (E,) per coordinate: object - vehicle
+    dist: FloatArray   # (E,)
 
 
 def _empty_edges(d: int) -> _Edges:
-    return _Edges(np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, d)), np.zeros(0))
+    none = np.zeros(0, np.intp)
+    return _Edges(none, none, none, tuple(np.zeros(0) for _ in range(d)), np.zeros(0))
 
 
 class _Search:
     """The neighbourhoods of one call: first each vehicle's nearest distances, then its edges.
 
-    Vehicle pairs come from the dense distance array for small N and for batches, from a
-    cKDTree per episode for one large episode; obstacle points from a dense array up to
-    ``DENSE_MAX_OBSTACLE_PAIRS`` distances, else from trees. ``nearest_vehicle`` and
-    ``nearest_obstacle`` (flat, inf when none) let the caller size each vehicle's search
-    radius before any edge is built: the edge count, not the search, is what costs.
+    Vehicle pairs, and obstacle points up to ``DENSE_MAX_OBSTACLE_PAIRS`` distances, come
+    from one dense distance array for up to ``DENSE_MAX_N`` vehicles and for batches;
+    above, from a cKDTree per episode, and obstacle points from a dense array or trees.
+    ``nearest_vehicle`` and ``nearest_obstacle`` (flat, inf when none) let the caller size
+    each vehicle's search radius before any edge is built: the edge count, not the search,
+    is what costs. Only the pairs within ``reach`` (vehicles; ``reach_o`` for obstacle
+    points) are kept, or within the nearest (plus ``du`` for vehicles): every radius asked
+    of :meth:`edges` must be within those.
     """
 
-    def __init__(self, pos: FloatArray, active: BoolArray, obstacles: FloatArray, rows: IntArray) -> None:
-        b, n, d = pos.shape
-        self.pos, self.active, self.obstacles, self.rows = pos, active, obstacles, rows
-        self.flat = pos.reshape(-1, d)
+    def __init__(self, points: FloatArray, X: Vec, b: int, n: int, active: BoolArray, obstacles: Vec,
+                 rows: IntArray, k_all: int, reach: FloatArray, reach_o: FloatArray, du: float) -> None:
+        self.X, self.b, self.n, self.active, self.obstacles, self.rows = X, b, n, active, obstacles, rows
+        self.width = n + k_all  # edge keys: source * width + object
         self.nearest_vehicle = np.full(b * n, np.inf)
         self.nearest_obstacle = np.full(b * n, np.inf)
+        self.sources = active.nonzero()[0]
+        k = obstacles[0].size
         self._dense = n <= DENSE_MAX_N or (b > 1 and b * n * n <= DENSE_MAX_BATCH_PAIRS)
-        self._trees: list[cKDTree | None] = []
-        if n >= 2 and self._dense:
-            off = pos[:, None, :, :] - pos[:, :, None, :]  # [e, i, j] = p_j - p_i
-            dist2 = np.einsum("eijd,eijd->eij", off, off)
-            idx = np.arange(n)
-            dist2[:, idx, idx] = np.inf
-            self._off, self._dist2 = off, dist2
-            self.nearest_vehicle = np.sqrt(dist2.min(axis=2)).reshape(-1)
+        # With the dense vehicle pairs, obstacle points are columns of the same array.
+        self._fused = self._dense and b * n * k <= DENSE_MAX_OBSTACLE_PAIRS
+        self._episodes: list[tuple[IntArray, IntArray, FloatArray, IntArray, cKDTree]] = []
+        if not self.sources.size:
+            return
+        if self._fused or (self._dense and n >= 2):
+            near2, near2_o, self._pairs, self._pair_d2 = _dense_pairs(
+                X, b, n, obstacles if self._fused else tuple(x[:0] for x in X), reach, reach_o, du)
+            if n >= 2:
+                self.nearest_vehicle = np.sqrt(near2)
+            if self._fused:
+                if k:
+                    self.nearest_obstacle = np.where(active, np.sqrt(near2_o), np.inf)
+                return
         elif n >= 2:
+            # Each episode's pairs within the largest reach of its vehicles, and from them the
+            # nearest distances: one query of the tree.
+            near = self.nearest_vehicle
             for e in range(b):
-                if not active[e].any():
-                    self._trees.append(None)
+                base = e * n
+                act = active[base:base + n]
+                if not act.any():
                     continue
-                tree = cKDTree(pos[e])
-                self._trees.append(tree)
-                self.nearest_vehicle[e * n:(e + 1) * n] = tree.query(pos[e], k=2)[0][:, 1]
-        self.sources = np.flatnonzero(active.reshape(-1))
-        k = obstacles.shape[0]
+                pts = points[base:base + n]
+                tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)  # quicker to build
+                lim = float(np.max(reach[base:base + n] if act.all() else reach[base:base + n][act]))
+                pairs = tree.query_pairs(lim * _RADIUS_SLACK + 1e-9 if math.isfinite(lim) else math.inf,
+                                         output_type="ndarray")
+                p, q = pairs.T.copy() if not base else pairs.T + base
+                gap = tuple(x[q] - x[p] for x in X)
+                dist = np.sqrt(_dot(gap, gap))
+                np.minimum.at(near, p, dist)
+                np.minimum.at(near, q, dist)
+                # A vehicle without a neighbour well within the pairs' radius may need a wider one.
+                far = (act & ~(near[base:base + n] + du <= lim)).nonzero()[0]
+                if far.size:
+                    near[base + far] = tree.query(pts[far], k=2)[0][:, 1]
+                self._episodes.append((p, q, dist, base + far, tree))
         self._obs_dense = self.sources.size * k <= DENSE_MAX_OBSTACLE_PAIRS
-        if k and self.sources.size:
+        if k:
+            mine = X if self.sources.size == b * n else _take(X, self.sources)
             if self._obs_dense:
-                self._off_o = obstacles[None, :, :] - self.flat[self.sources][:, None, :]
-                self._dist2_o = np.einsum("skd,skd->sk", self._off_o, self._off_o)
-                self.nearest_obstacle[self.sources] = np.sqrt(self._dist2_o.min(axis=1))
+                off_o = tuple(o[:, None] - x for o, x in zip(obstacles, mine, strict=True))
+                self._dist2_o = _dot(off_o, off_o)  # (K, S)
+                self.nearest_obstacle[self.sources] = np.sqrt(self._dist2_o.min(axis=0))
             else:
-                self._tree_o = cKDTree(obstacles)
-                self.nearest_obstacle[self.sources] = self._tree_o.query(self.flat[self.sources])[0]
+                self._tree_o = cKDTree(np.stack(obstacles, axis=1))
+                self.nearest_obstacle[self.sources] = self._tree_o.query(np.stack(mine, axis=1))[0]
 
-    def vehicle_edges(self, radius: FloatArray) -> _Edges:
-        """Edges from each active vehicle i to the vehicles closer than ``radius[i]`` (flat)."""
-        b, n, d = self.pos.shape
-        if n < 2 or not self.sources.size:
-            return _empty_edges(d)
-        if self._dense:
-            r = radius.reshape(b, n)
-            mask = (self._dist2 < (r * r)[:, :, None]) & self.active[:, :, None]
-            eb, ei, ej = np.nonzero(mask)
-            return _Edges(eb * n + ei, ej, self._off[eb, ei, ej], np.sqrt(self._dist2[eb, ei, ej]))
-        parts: list[NDArray[np.int64]] = []
-        dists: list[FloatArray] = []
-        for e, tree in enumerate(self._trees):
-            if tree is None:
-                continue
-            r = np.where(self.active[e], radius[e * n:(e + 1) * n], -1.0)
-            pairs = tree.query_pairs(float(r.max()), output_type="ndarray")
-            if pairs.size == 0:
-                continue
-            p, q = pairs[:, 0], pairs[:, 1]
-            gap = self.pos[e, q] - self.pos[e, p]
-            dist = np.sqrt(np.einsum("ed,ed->e", gap, gap))
-            from_p, from_q = dist < r[p], dist < r[q]
-            base = e * n
-            parts += [(p[from_p] + base).astype(np.int64) * n + q[from_p],
-                      (q[from_q] + base).astype(np.int64) * n + p[from_q]]
-            dists += [dist[from_p], dist[from_q]]
-        if not parts:
-            return _empty_edges(d)
-        key = np.concatenate(parts)
-        order = np.argsort(key)  # by source, then object
-        key = key[order]
-        src, obj = (key // n).astype(np.intp), (key % n).astype(np.intp)
-        off = self.flat[(src // n) * n + obj] - self.flat[src]
-        return _Edges(src, obj, off, np.concatenate(dists)[order])
-
-    def obstacle_edges(self, radius: FloatArray) -> _Edges:
-        """Edges from each active vehicle i to the obstacle points closer than ``radius[i]``."""
-        _, n, d = self.pos.shape
-        k = self.obstacles.shape[0]
-        if k == 0 or not self.sources.size:
-            return _empty_edges(d)
-        r = radius[self.sources]
-        if self._obs_dense:
-            es, ek = np.nonzero(self._dist2_o < (r * r)[:, None])
-            return _Edges(self.sources[es], n + self.rows[ek], self._off_o[es, ek],
-                          np.sqrt(self._dist2_o[es, ek]))
-        hits = cKDTree(self.flat[self.sources]).sparse_distance_matrix(
-            self._tree_o, float(r.max()), output_type="ndarray")
-        if hits.size == 0:
-            return _empty_edges(d)
-        key = hits["i"].astype(np.intp) * k + hits["j"].astype(np.intp)
+    def edges(self, radius: FloatArray, radius_o: FloatArray) -> _Edges:
+        """Edges from each active vehicle i to the vehicles closer than ``radius[i]`` and the
+        obstacle points closer than ``radius_o[i]``, sorted by vehicle (flat), then object."""
+        n, X, obstacles = self.n, self.X, self.obstacles
+        k = obstacles[0].size
+        if not self.sources.size:
+            return _empty_edges(len(X))
+        if self._fused or self._dense:
+            r2 = np.where(self.active, radius * radius, -1.0)  # inactive vehicles: no edges
+        if self._fused:
+            w = n + k
+            pairs, pair_d2 = self._pairs, self._pair_d2
+            row = pairs // w
+            col = pairs - row * w
+            if k:
+                r2_o = np.where(self.active, radius_o * radius_o, -1.0)
+                is_veh = col < n
+                keep = (pair_d2 < np.where(is_veh, r2[row], r2_o[row])).nonzero()[0]
+                src, col, is_veh = row[keep], col[keep], is_veh[keep]
+                at = np.where(is_veh, src - src % n + col, 0)
+                ko = np.maximum(col - n, 0)  # the obstacle point (0 for vehicles)
+                off = tuple(np.where(is_veh, x[at], o[ko]) - x[src]
+                            for x, o in zip(X, obstacles, strict=True))
+                return _Edges(src, np.where(is_veh, col, n + self.rows[ko]), at, off, np.sqrt(pair_d2[keep]))
+            keep = (pair_d2 < r2[row]).nonzero()[0]
+            src, obj = row[keep], col[keep]
+            at = src - src % n + obj
+            return _Edges(src, obj, at, tuple(x[at] - x[src] for x in X), np.sqrt(pair_d2[keep]))
+        # The others by key (source * width + object), sorted once.
+        width = self.width
+        keys: list[NDArray[np.int64]] = []
+        if self._dense and n >= 2:
+            f = self._pairs[self._pair_d2 < r2[self._pairs // n]]
+            keys.append((f // n).astype(np.int64) * width + f % n)
+        everyone = self.sources.size == self.active.size
+        for p, q, dist, far, tree in self._episodes:
+            r = radius if everyone and not far.size else np.where(self.active, radius, -1.0)
+            if far.size:
+                r[far] = -1.0  # their edges come from a search of their own
+                for i in far:
+                    near = np.asarray(tree.query_ball_point(np.array([x[i] for x in X]), float(radius[i])),
+                                      np.intp) + (i - i % n)
+                    gap = tuple(x[near] - x[i] for x in X)
+                    near = near[(np.sqrt(_dot(gap, gap)) < radius[i]) & (near != i)]
+                    keys.append(np.int64(i) * width + (near - (i - i % n)))
+            lp, lq = (p, q) if self.b == 1 else (p % n, q % n)
+            wp, wq = p.astype(np.int64) * width, q.astype(np.int64) * width
+            keys += [(wp + lq)[(dist < r[p]).nonzero()[0]], (wq + lp)[(dist < r[q]).nonzero()[0]]]
+        if k:
+            rs = radius_o[self.sources]
+            if self._obs_dense:
+                f = (self._dist2_o < rs * rs).reshape(-1).nonzero()[0]  # (K, S)
+                ns = self.sources.size
+                keys.append(self.sources[f % ns].astype(np.int64) * width + n + self.rows[f // ns])
+            else:
+                hits = cKDTree(np.stack(_take(X, self.sources), axis=1)).sparse_distance_matrix(
+                    self._tree_o, float(rs.max()), output_type="ndarray")
+                si, ki = hits["i"].astype(np.intp), hits["j"].astype(np.intp)
+                off = tuple(o[ki] - x[self.sources[si]] for o, x in zip(obstacles, X, strict=True))
+                near = np.sqrt(_dot(off, off)) < rs[si]
+                keys.append(self.sources[si[near]].astype(np.int64) * width + n + self.rows[ki[near]])
+        if not keys:
+            return _empty_edges(len(X))
+        key = np.concatenate(keys)
         key.sort()
-        si, ki = key // k, key % k
-        src = self.sources[si]
-        off = self.obstacles[ki] - self.flat[src]
-        dist = np.sqrt(np.einsum("ed,ed->e", off, off))
-        keep = dist < r[si]
-        return _Edges(src[keep], n + self.rows[ki[keep]], off[keep], dist[keep])
-
-
-def _merge(a: _Edges, b: _Edges) -> _Edges:
-    """One edge list sorted by source: each vehicle's neighbours, then its obstacle points."""
-    if b.src.size == 0:
-        return a
-    if a.src.size == 0:
-        return b
-    # Both lists are sorted by source; slot b's edges after a's edges of the same source.
-    at_b = np.searchsorted(a.src, b.src, side="right") + np.arange(b.src.size)
-    total = a.src.size + b.src.size
-    from_b = np.zeros(total, np.bool_)
-    from_b[at_b] = True
-    at_a = np.flatnonzero(~from_b)
-    src = np.empty(total, np.intp)
-    obj = np.empty(total, np.intp)
-    dist = np.empty(total)
-    off = np.empty((total, a.offset.shape[1]))
-    for dest, part in ((at_a, a), (at_b, b)):
-        src[dest] = part.src
-        obj[dest] = part.obj
-        dist[dest] = part.dist
-        off[dest] = part.offset
-    return _Edges(src, obj, off, dist)
+        src = (key // width).astype(np.intp)
+        obj = (key - src * width).astype(np.intp)
+        if not k:
+            at = src - src % n + obj
+            off = tuple(x[at] - x[src] for x in X)
+        else:
+            is_veh = obj < n
+            at = np.minimum(obj, n - 1)  # (any vehicle for an obstacle point: never read)
+            if self.b > 1:
+                at += src - src % n
+            off = tuple(x[at] - x[src] for x in X)
+            oi = (~is_veh).nonzero()[0]
+            if oi.size:  # obstacle points: the offsets from their coordinates
+                slot = np.zeros(width - n, np.intp)
+                slot[self.rows] = np.arange(k)
+                ko, so = slot[obj[oi] - n], src[oi]
+                for x, o, y in zip(off, obstacles, X, strict=True):
+                    x[oi] = o[ko] - y[so]
+        return _Edges(src, obj, at, off, np.sqrt(_dot(off, off)))
 
 
 def _as_points(name: str, value: ArrayLike) -> FloatArray:
@@ -480,10 +651,11 @@ def guard(
                          f"{pos.shape}, {vel.shape}, {cmd.shape}")
     lead = pos.shape[:-1]
     n, d = pos.shape[-2:]
-    b = int(np.prod(pos.shape[:-2], dtype=np.int64))
-    unc = (np.zeros(lead) if uncertainty_m is None
-           else np.broadcast_to(np.asarray(uncertainty_m, dtype=np.float64), lead))
-    if not np.all(np.isfinite(unc)) or np.any(unc < 0.0):
+    b = math.prod(pos.shape[:-2])
+    unc = np.zeros(lead) if uncertainty_m is None else np.asarray(uncertainty_m, dtype=np.float64)
+    if unc.shape != lead:
+        unc = np.broadcast_to(unc, lead)
+    if not np.isfinite(unc).all() or (unc < 0.0).any():
         raise ValueError("uncertainty_m must be finite and >= 0")
     act = (np.ones(lead, np.bool_) if active is None
            else np.broadcast_to(np.asarray(active, dtype=np.bool_), lead))
@@ -495,34 +667,38 @@ def guard(
             obs_all = np.zeros((0, d))
         if obs_all.ndim != 2 or obs_all.shape[1] != d:
             raise ValueError(f"obstacles must have shape (K, {d}), got {obs_all.shape}")
-    rows = np.flatnonzero(np.isfinite(obs_all).all(axis=1))
-    obs = obs_all[rows]
     k_all = obs_all.shape[0]
+    finite = np.isfinite(obs_all)
+    if finite.all():
+        rows, obs = np.arange(k_all), obs_all
+    else:
+        rows = np.flatnonzero(finite.all(axis=1))
+        obs = obs_all[rows]
 
-    P = pos.reshape(b, n, d)
-    A = act.reshape(b, n)
     flat_n = b * n
-    Pf = P.reshape(flat_n, d)
-    Vf = vel.reshape(flat_n, d)
-    Cf = cmd.reshape(flat_n, d)
     Uf = np.ascontiguousarray(unc, dtype=np.float64).reshape(flat_n)
-    Af = A.reshape(flat_n)
+    Af = np.ascontiguousarray(act).reshape(flat_n)
 
     if state is not None:
         state._prepare((*pos.shape, k_all), lead, flat_n)
     capped_old = state._capped if state is not None else np.zeros(flat_n, np.bool_)
 
+    Pf = pos.reshape(flat_n, d)
     out, intervened, limit, engaged_keys, capped_new = _guard_flat(
-        P, Pf, Vf, Cf, Uf, A, Af, obs, rows, n, k_all, params,
+        Pf, _cols(Pf), _cols(vel.reshape(flat_n, d)), _cols(cmd.reshape(flat_n, d)),
+        Uf, b, n, Af, _cols(obs), rows, k_all, params,
         state._engaged if state is not None else None, capped_old,
         state._pipeline(params.delay_s) if state is not None else None)
 
+    sent = np.empty((flat_n, d))  # (B * N, D)
+    for k, x in enumerate(out):
+        sent[:, k] = x
     if state is not None:
         state._engaged = engaged_keys
         state._capped = capped_new
         state._count += intervened
-        state._record(out, params.delay_s)
-    return GuardResult(out.reshape(pos.shape), intervened.reshape(lead), limit.reshape(lead))
+        state._record(sent, params.delay_s)
+    return GuardResult(sent.reshape(pos.shape), intervened.reshape(lead), limit.reshape(lead))
 
 
 def _segments(src: IntArray) -> tuple[IntArray, IntArray, IntArray]:
@@ -530,83 +706,114 @@ def _segments(src: IntArray) -> tuple[IntArray, IntArray, IntArray]:
     new = np.empty(src.size, np.bool_)
     new[0] = True
     np.not_equal(src[1:], src[:-1], out=new[1:])
-    starts = np.flatnonzero(new)
-    return starts, src[starts], np.cumsum(new) - 1
+    starts = new.nonzero()[0]
+    owner = src[starts]
+    slot = np.empty(int(owner[-1]) + 1, np.intp)
+    slot[owner] = np.arange(owner.size)
+    return starts, owner, slot[src]
+
+
+def _counts(starts: IntArray, total: int) -> IntArray:
+    """The length of each segment."""
+    count = np.empty(starts.size, np.intp)
+    np.subtract(starts[1:], starts[:-1], out=count[:-1])
+    count[-1] = total - starts[-1]
+    return count
+
+
+def _scale_rows(c: Vec, rows: IntArray, factor: FloatArray) -> None:
+    for x in c:
+        x[rows] *= factor
 
 
 def _guard_flat(
-    P: FloatArray, Pf: FloatArray, Vf: FloatArray, Cf: FloatArray, Uf: FloatArray,
-    A: BoolArray, Af: BoolArray, obs: FloatArray, rows: IntArray, n: int, k_all: int,
-    params: GuardParams, engaged_old: NDArray[np.int64] | None, capped_old: BoolArray,
-    pipeline: FloatArray | None,
-) -> tuple[FloatArray, BoolArray, FloatArray, NDArray[np.int64], BoolArray]:
+    Pf: FloatArray, X: Vec, V: Vec, C: Vec, Uf: FloatArray, b: int, n: int, Af: BoolArray, obs: Vec,
+    rows: IntArray, k_all: int, params: GuardParams, engaged_old: NDArray[np.int64] | None,
+    capped_old: BoolArray, pipeline: FloatArray | None,
+) -> tuple[Vec, BoolArray, FloatArray, NDArray[np.int64], BoolArray]:
     tau = params.delay_s
     a_max = params.max_decel_m_s2
     a = a_max * BRAKE_SHARE  # what the barrier brakes with along any one line
     h = params.hysteresis_m
     sep = params.min_separation_m
     vmax = params.max_speed_m_s
-    flat_n = Pf.shape[0]
+    # The least speed cap: the speed that stops within the hysteresis (or a quarter of
+    # the separation), delay included.
+    creep = min(vmax, _speed_limit_one(max(h, 0.25 * sep), tau, a))
+    flat_n = Uf.size
     all_active = bool(Af.all())
 
-    speed = np.sqrt(np.einsum("nd,nd->n", Vf, Vf))
-    v_act = float(speed[Af].max()) if Af.any() else 0.0
-    v_in = 0.0 if all_active else float(speed[~Af].max())
+    speed = np.sqrt(_dot(V, V))
     u_max = float(Uf.max()) if flat_n else 0.0
 
-    cmd_speed = np.sqrt(np.einsum("nd,nd->n", Cf, Cf))
-    search = _Search(P, A, obs, rows)
+    cmd_speed = np.sqrt(_dot(C, C))
+    u_min = float(Uf.min()) if flat_n else 0.0
+    g_rel = None
+    if not all_active:
+        v_act = float(speed[Af].max()) if Af.any() else 0.0
+        v_in = float(speed[~Af].max())
+        c_rel = vmax + v_in
+        s_rel = max(c_rel, v_act + v_in + a_max * tau)
+        g_rel = s_rel * tau + c_rel * max(c_rel, v_act + v_in) / (2.0 * a)
 
     # Each vehicle's search radius: beyond it no edge limit can bind (the limit of an edge
     # whose gap share exceeds need(X) is above X, the larger of the command's and the
     # velocity's speeds) and no gap is the nearest (which sets the speed cap). The cap is
-    # bounded above from the nearest distances alone.
-    u_min = float(Uf.min()) if flat_n else 0.0
+    # bounded above from the nearest distances alone; the search first keeps what the
+    # largest cap could need (the radii below only shrink with the cap).
+    def need(cap_ub: FloatArray | float) -> FloatArray:
+        x_ub = np.maximum(np.minimum(cap_ub, cmd_speed), speed)
+        return np.maximum(x_ub, speed + a_max * tau) * tau + x_ub * np.maximum(cap_ub, speed) / (2.0 * a) + h
+
+    def vehicle_reach(need_ub: FloatArray) -> FloatArray:
+        r = sep + Uf + u_max + 2.0 * need_ub
+        return r if g_rel is None else np.maximum(r, sep + Uf + u_max + h + g_rel)
+
+    need_max = need(vmax)
+    search = _Search(Pf, X, b, n, Af, obs, rows, k_all, vehicle_reach(need_max), sep + Uf + need_max,
+                     u_max - u_min)
     g_ub = np.minimum(search.nearest_vehicle - sep - Uf - u_min, search.nearest_obstacle - sep - Uf)
     if capped_old.any():
         g_ub = g_ub - h * capped_old
     with np.errstate(invalid="ignore"):
-        cap_ub = np.where(np.isinf(g_ub), vmax, np.minimum(vmax, _speed_limit(g_ub, tau, a)))
-    x_ub = np.maximum(np.minimum(cap_ub, cmd_speed), speed)
-    need_ub = (np.maximum(x_ub, speed + a_max * tau) * tau + x_ub * np.maximum(cap_ub, speed) / (2.0 * a)
-               + h)
+        cap_ub = np.where(np.isinf(g_ub), vmax,
+                          np.maximum(np.minimum(vmax, _speed_limit(g_ub, tau, a)), creep))  # fmt: skip
+    need_ub = need(cap_ub)
     with np.errstate(invalid="ignore"):
-        r_veh = np.maximum(sep + Uf + u_max + 2.0 * need_ub, search.nearest_vehicle + (u_max - u_min))
+        r_veh = np.maximum(vehicle_reach(need_ub), search.nearest_vehicle + (u_max - u_min))
         r_obs = np.maximum(sep + Uf + need_ub, search.nearest_obstacle)
-    if not all_active:
-        c_rel = vmax + v_in
-        s_rel = max(c_rel, v_act + v_in + a_max * tau)
-        g_rel = s_rel * tau + c_rel * max(c_rel, v_act + v_in) / (2.0 * a)
-        r_veh = np.maximum(r_veh, sep + Uf + u_max + h + g_rel)
     r_veh = np.where(np.isfinite(r_veh), r_veh, 0.0) * _RADIUS_SLACK + 1e-9
     r_obs = np.where(np.isfinite(r_obs), r_obs, 0.0) * _RADIUS_SLACK + 1e-9
-    edges = _merge(search.vehicle_edges(r_veh), search.obstacle_edges(r_obs))
+    edges = search.edges(r_veh, r_obs)
 
-    out = Cf.copy()
     limit = np.full(flat_n, vmax)
+    c = tuple(x.copy() for x in C)
 
     if edges.src.size == 0:
         over = Af & (cmd_speed > vmax)
         if over.any():
-            out[over] *= (vmax / cmd_speed[over])[:, None]
-        intervened = Af & np.any(out != Cf, axis=-1)
-        return out, intervened, limit, np.zeros(0, np.int64), over
+            io = over.nonzero()[0]
+            _scale_rows(c, io, vmax / cmd_speed[io])
+        return c, Af & _differs(c, C), limit, np.zeros(0, np.int64), over
 
     # Phase 1, every edge: the gaps, and the speed cap from the nearest of them.
-    src, obj, dist = edges.src, edges.obj, edges.dist
+    src, obj, dst, dist = edges.src, edges.obj, edges.dst, edges.dist
     is_veh = obj < n
-    dst = np.where(is_veh, (src // n) * n + np.minimum(obj, n - 1), 0)
     gap_full = dist - sep - Uf[src] - np.where(is_veh, Uf[dst], 0.0)
-    starts, owner, _ = _segments(src)
+    starts, owner, seg = _segments(src)
     g_near = np.full(flat_n, np.inf)
     g_near[owner] = np.minimum.reduceat(gap_full, starts)
     if capped_old.any():
         g_near = g_near - h * capped_old
     cap = np.where(np.isinf(g_near), vmax, np.minimum(vmax, _speed_limit(g_near, tau, a)))
+    # Never below a creep whose stop (delay included) fits in the hysteresis: the edges
+    # alone forbid closing on anything inside the margin, so a vehicle there may still
+    # move along or away, and a flock started inside its margins can spread out.
+    cap = np.maximum(cap, creep)
     over = Af & (cmd_speed > cap)
-    c = Cf.copy()
     if over.any():
-        c[over] *= (cap[over] / cmd_speed[over])[:, None]
+        io = over.nonzero()[0]
+        _scale_rows(c, io, cap[io] / cmd_speed[io])
 
     # Phase 2, only edges that can bind this command or this velocity: the limit of an edge
     # whose gap share exceeds g_need(X) is above X, the larger of the vehicle's speeds.
@@ -616,25 +823,31 @@ def _guard_flat(
     if not all_active:
         keep |= is_veh & ~Af[dst]  # unguarded neighbours: judged in their frame below
     keep &= dist > 0.0  # coincident points have no direction to limit; the speed cap holds them
-    if not keep.any():
-        intervened = Af & np.any(c != Cf, axis=-1)
-        out[Af] = c[Af]
+    ki = keep.nonzero()[0]
+    if ki.size == 0:
         limit[Af] = cap[Af]
-        return out, intervened, limit, np.zeros(0, np.int64), over
-    src, obj, dst, is_veh, gap_full = src[keep], obj[keep], dst[keep], is_veh[keep], gap_full[keep]
-    dist = dist[keep]
-    nrm = edges.offset[keep] / dist[:, None]
+        return c, Af & _differs(c, C), limit, np.zeros(0, np.int64), over
+    if ki.size < src.size:
+        src, obj, dst, is_veh, gap_full = src[ki], obj[ki], dst[ki], is_veh[ki], gap_full[ki]
+        dist = dist[ki]
+        nrm = tuple(o[ki] / dist for o in edges.offset)
+        starts, owner, seg = _segments(src)
+    else:
+        nrm = tuple(o / dist for o in edges.offset)
     keys = src.astype(np.int64) * (n + k_all) + obj
     if engaged_old is not None and engaged_old.size:
-        at = np.minimum(np.searchsorted(engaged_old, keys), engaged_old.size - 1)
-        was = engaged_old[at] == keys
+        # Both sorted: look the (fewer) old keys up among the new.
+        was = np.zeros(keys.size, np.bool_)
+        at = np.searchsorted(keys, engaged_old)
+        at = at[at < keys.size]
+        was[at[keys[at] == engaged_old[:at.size]]] = True
     else:
         was = None
 
     sp_i = speed[src]
     sp_j = speed[dst]
-    vi_n = np.einsum("ed,ed->e", Vf[src], nrm)
-    vj_n = np.where(is_veh, np.einsum("ed,ed->e", Vf[dst], nrm), 0.0)  # > 0: j moves away from i
+    vi_n = _dot(_take(V, src), nrm)
+    vj_n = _dot(_take(V, dst), nrm)  # > 0: j moves away from i (only read for neighbours)
     pair = is_veh if all_active else is_veh & Af[dst]
     # A guarded neighbour moving away cannot stop in less than recede^2 / (2 a_max): that
     # much of the gap is credited to i (Shalev-Shwartz et al.'s safe following distance).
@@ -646,7 +859,8 @@ def _guard_flat(
     reach = np.maximum(cap_i, sp_i)  # speed bound for the straight stop, now and as commanded
     sent = None
     if pipeline is not None:
-        sent = np.einsum("wed,ed->we", pipeline[:, src], nrm).max(axis=0)
+        past = np.take(pipeline, src, axis=1)  # (W, E, D)
+        sent = _dot(tuple(past[..., k] for k in range(len(X))), nrm).max(axis=0)
     if all_active:
         gap = np.where(is_veh, share, gap_full)
         bound = _edge_limit(gap - h * was if was is not None else gap, vi_n,
@@ -655,48 +869,55 @@ def _guard_flat(
         moving = is_veh & ~Af[dst]
         gap = np.where(pair, share, gap_full)
         vref = np.where(moving, vj_n, 0.0)  # the object's speed along n (0 unless moving)
-        rel = Vf[src] - np.where(moving[:, None], Vf[dst], 0.0)
-        rel_speed = np.sqrt(np.einsum("ed,ed->e", rel, rel))
+        rel = tuple(vs - np.where(moving, vd, 0.0)
+                    for vs, vd in zip(_take(V, src), _take(V, dst), strict=True))
+        rel_speed = np.sqrt(_dot(rel, rel))
         s_past = np.where(pair, s_pair, np.where(moving, rel_speed, sp_i))
         reach = np.where(moving, np.maximum(cap_i + sp_j, rel_speed), reach)
         if sent is not None:
             sent = sent - vref
         bound = _edge_limit(gap - h * was if was is not None else gap, vi_n - vref, s_past, reach,
                             tau, a, a_max, sent) + vref  # in the world frame
-    starts, owner, seg = _segments(src)
     if not all_active:
         # Getting out of an unguarded vehicle's way may take more speed than the cap allows.
         flee = np.zeros(flat_n)
         flee[owner] = np.maximum.reduceat(-bound, starts)
         cap = np.maximum(cap, np.minimum(flee, vmax))
 
-    cn = np.einsum("ed,ed->e", c[src], nrm)
+    cn = _dot(_take(c, src), nrm)
     binding = cn > bound
     engaged_new = keys[binding]
     # Moving towards an object faster than allowed now: the vehicle must brake along n.
     braking = vi_n > bound
 
-    limit[Af] = cap[Af]
+    if all_active:
+        limit = cap.copy()
+    else:
+        limit[Af] = cap[Af]
     limit[owner] = np.minimum(cap[owner], np.minimum.reduceat(np.maximum(bound, 0.0), starts))
-    limit[~Af] = vmax
+    if not all_active:
+        limit[~Af] = vmax
 
     act = binding | braking
     if act.any():
         # Only the vehicles with a binding edge or braking to do, and all of their edges, go on.
-        sel = np.logical_or.reduceat(act, starts)[seg]
-        s_src = src[sel]
-        s_starts, s_owner, s_seg = _segments(s_src)
-        s_nrm, s_bound, s_cn = nrm[sel], bound[sel], cn[sel]
+        acting = np.logical_or.reduceat(act, starts)
+        if acting.all():
+            s_src, s_starts, s_owner, s_seg = src, starts, owner, seg
+            s_nrm, s_bound, s_cn, s_vn = nrm, bound, cn, vi_n
+        else:
+            si = acting[seg].nonzero()[0]
+            s_src = src[si]
+            s_starts, s_owner, s_seg = _segments(s_src)
+            s_nrm, s_bound, s_cn, s_vn = _take(nrm, si), bound[si], cn[si], vi_n[si]
         # The direction each vehicle has to brake in: its excesses, command's and velocity's.
-        excess = np.maximum(s_cn - s_bound, 0.0) + np.maximum(vi_n[sel] - s_bound, 0.0)
-        brake_dir = np.add.reduceat(excess[:, None] * s_nrm, s_starts, axis=0)
-        _brake_first(c, brake_dir, Vf, s_owner)
+        excess = np.maximum(s_cn - s_bound, 0.0) + np.maximum(s_vn - s_bound, 0.0)
+        brake_dir = tuple(np.add.reduceat(excess * x, s_starts) for x in s_nrm)
+        _brake_first(c, brake_dir, V, s_owner)
         _project(c, s_src, s_seg, s_starts, s_owner, s_nrm, s_bound)
         _shrink(c, s_src, s_starts, s_owner, s_nrm, s_bound, cap)
 
-    out[Af] = c[Af]
-    intervened = Af & np.any(out != Cf, axis=-1)
-    return out, intervened, limit, engaged_new, over
+    return c, Af & _differs(c, C), limit, engaged_new, over
 
 
 @functools.cache
@@ -705,8 +926,8 @@ def _combinations(m: int, k: int) -> tuple[IntArray, ...]:
     return tuple(np.array(x, np.intp) for x in zip(*itertools.combinations(range(m), k), strict=True))
 
 
-def _project(c: FloatArray, src: IntArray, seg: IntArray, starts: IntArray, owner: IntArray,
-             nrm: FloatArray, bound: FloatArray) -> None:
+def _project(c: Vec, src: IntArray, seg: IntArray, starts: IntArray, owner: IntArray,
+             nrm: Vec, bound: FloatArray) -> None:
     """Replace each vehicle's command (in place) by its projection on its half-spaces ``c . n_e <= b_e``.
 
     Exact for the ``PROJECTION_EDGES`` tightest constraints of each vehicle: the nearest
@@ -716,102 +937,197 @@ def _project(c: FloatArray, src: IntArray, seg: IntArray, starts: IntArray, owne
     the order of vehicles and edges does not matter; constraints beyond the tightest
     few are left to the final scaling.
     """
-    c_e = c[src]
-    slack = bound - np.einsum("ed,ed->e", c_e, nrm)
+    c_e = _take(c, src)
+    slack = bound - _dot(c_e, nrm)
     # Zero is admissible when every bound is >= 0, so the projection lies within |c| of c
     # and a constraint with more slack than |c| cannot touch it.
-    reach = np.sqrt(np.einsum("ed,ed->e", c_e, c_e))
+    c_o = _take(c, owner)
+    reach = np.sqrt(_dot(c_o, c_o))[seg]
     rel = (slack < reach + _RESIDUAL_M_S) | (bound < 0.0)
-    if not rel.any():
+    ri = rel.nonzero()[0]
+    if ri.size == 0:
         return
-    if not rel.all():
-        src, nrm, bound, slack = src[rel], nrm[rel], bound[rel], slack[rel]
+    if ri.size < src.size:
+        src, nrm, bound, slack = src[ri], _take(nrm, ri), bound[ri], slack[ri]
         starts, owner, seg = _segments(src)
-    count = np.diff(np.r_[starts, src.size])
-    # Vehicles with one, two, or more constraints are solved apart: the candidates grow
-    # with the number of constraints, and most vehicles have one or two.
-    one = count == 1
-    if one.any():  # the projection on a half-space
+    count = _counts(starts, src.size)
+    # Only a command that breaks one of its constraints can move (within the tolerance for
+    # two or more). Vehicles with one, two, or more constraints are solved apart: the
+    # candidates grow with the number of constraints, and most vehicles have one or two.
+    tol = _RESIDUAL_M_S
+    smin = np.minimum.reduceat(slack, starts)
+    one = ((count == 1) & (smin < 0.0)).nonzero()[0]
+    if one.size:  # the projection on a half-space
         e = starts[one]
         viol = -slack[e]
-        hit = viol > 0.0
-        c[owner[one][hit]] -= viol[hit, None] * nrm[e[hit]]
-    two = count == 2
-    if two.any():
+        rows = owner[one]
+        for x, nx in zip(c, nrm, strict=True):
+            x[rows] -= viol * nx[e]
+    two = ((count == 2) & (smin < -tol)).nonzero()[0]
+    if two.size:
         _project_two(c, owner[two], starts[two], nrm, bound)
-    more = count >= 3
-    if more.any():
-        if more.all():
-            _project_group(c, src, seg, starts, owner, nrm, bound, slack)
-        else:
-            e_in = more[seg]
-            s_src = src[e_in]
-            s_starts, s_owner, s_seg = _segments(s_src)
-            _project_group(c, s_src, s_seg, s_starts, s_owner, nrm[e_in], bound[e_in], slack[e_in])
+    widest = int(count.max())
+    if widest >= 3:
+        more = (count >= 3) & (smin < -tol)
+        if more.any():
+            e_in = more[seg].nonzero()[0]
+            if e_in.size < src.size:
+                src = src[e_in]
+                starts, owner, seg = _segments(src)
+                nrm, bound, slack = _take(nrm, e_in), bound[e_in], slack[e_in]
+            _project_group(c, src, seg, starts, owner, nrm, bound, slack, widest)
 
 
-def _project_two(c: FloatArray, owner: IntArray, first: IntArray, nrm: FloatArray, bound: FloatArray) -> None:
+def _project_two(c: Vec, owner: IntArray, first: IntArray, nrm: Vec, bound: FloatArray) -> None:
     """The projection on two half-spaces (edges ``first`` and ``first + 1`` of each vehicle)."""
-    n1, n2 = nrm[first], nrm[first + 1]
+    n1, n2 = _take(nrm, first), _take(nrm, first + 1)
     b1, b2 = bound[first], bound[first + 1]
-    cs = c[owner]
-    r1 = np.einsum("vd,vd->v", n1, cs) - b1  # > 0: violated
-    r2 = np.einsum("vd,vd->v", n2, cs) - b2
-    g12 = np.einsum("vd,vd->v", n1, n2)
+    cs = _take(c, owner)
+    r1 = _dot(n1, cs) - b1  # > 0: violated
+    r2 = _dot(n2, cs) - b2
     tol = _RESIDUAL_M_S
+    live = (~((r1 <= tol) & (r2 <= tol))).nonzero()[0]  # the others' commands are admissible
+    if live.size == 0:
+        return
+    if live.size < owner.size:
+        owner, n1, n2, cs = owner[live], _take(n1, live), _take(n2, live), _take(cs, live)
+        r1, r2 = r1[live], r2[live]
+    g12 = _dot(n1, n2)
     # On plane 1 (|n| = 1): c - r1 n1, admissible if it satisfies 2; likewise on plane 2.
-    x1 = cs - r1[:, None] * n1
     ok1 = r2 - r1 * g12 <= tol
-    x2 = cs - r2[:, None] * n2
     ok2 = r1 - r2 * g12 <= tol
     det = 1.0 - g12 * g12
     ok12 = det > 1e-12
     inv = np.where(ok12, 1.0 / np.where(ok12, det, 1.0), 0.0)
     mu1 = (r1 - g12 * r2) * inv
     mu2 = (r2 - g12 * r1) * inv
-    x12 = cs - mu1[:, None] * n1 - mu2[:, None] * n2
     d1 = np.where(ok1, r1 * r1, np.inf)
     d2 = np.where(ok2, r2 * r2, np.inf)
-    dx = x12 - cs
-    d12 = np.where(ok12, np.einsum("vd,vd->v", dx, dx), np.inf)
-    x = np.where((d1 <= d2)[:, None], x1, x2)
+    x12 = tuple(x - mu1 * p - mu2 * q for x, p, q in zip(cs, n1, n2, strict=True))
+    dx = tuple(x - y for x, y in zip(x12, cs, strict=True))
+    d12 = np.where(ok12, _dot(dx, dx), np.inf)
+    first_ = d1 <= d2
     dmin = np.minimum(d1, d2)
-    x = np.where((d12 < dmin)[:, None], x12, x)
+    take12 = d12 < dmin
     dmin = np.minimum(dmin, d12)
-    fine = (r1 <= tol) & (r2 <= tol)  # the command itself is admissible
-    move = ~fine & np.isfinite(dmin)
-    c[owner[move]] = x[move]
+    move = np.isfinite(dmin)
+    if move.all():
+        rows = owner
+        for x, xc, p, q, x2 in zip(c, cs, n1, n2, x12, strict=True):
+            x[rows] = np.where(take12, x2, np.where(first_, xc - r1 * p, xc - r2 * q))
+        return
+    mi = move.nonzero()[0]
+    rows = owner[mi]
+    t12, f1 = take12[mi], first_[mi]
+    r1m, r2m = r1[mi], r2[mi]
+    for x, xc, p, q, x2 in zip(c, cs, n1, n2, x12, strict=True):
+        xm = xc[mi]
+        x[rows] = np.where(t12, x2[mi], np.where(f1, xm - r1m * p[mi], xm - r2m * q[mi]))
 
 
-def _project_group(c: FloatArray, src: IntArray, seg: IntArray, starts: IntArray, owner: IntArray,
-                   nrm: FloatArray, bound: FloatArray, slack: FloatArray) -> None:
+def _rank_exact(eid: IntArray, nrm: Vec, bound: FloatArray, slack: FloatArray) -> tuple[IntArray, FloatArray]:
+    """Each row's constraints (``eid``, -1 for none) in order of slack, ties broken by the constraint itself.
+
+    Copies of one constraint (an obstacle point given twice) are neighbours once sorted:
+    they count once, the copies go behind everything else (ranked inf).
+    """
+    pad0 = eid < 0
+    e0 = np.where(pad0, 0, eid)
+    bnd = np.where(pad0, 0.0, bound[e0])
+    nr = [np.where(pad0, 0.0, x[e0]) for x in nrm]
+    tight = np.where(pad0, np.inf, slack[e0])
+    order = np.lexsort([bnd, *nr[::-1], tight], axis=1)
+    s_b = np.take_along_axis(bnd, order, axis=1)
+    s_t = np.take_along_axis(tight, order, axis=1)
+    dup = np.zeros(order.shape, np.bool_)
+    dup[:, 1:] = s_b[:, 1:] == s_b[:, :-1]
+    for x in nr:
+        s_n = np.take_along_axis(x, order, axis=1)
+        dup[:, 1:] &= s_n[:, 1:] == s_n[:, :-1]
+    back = np.argsort(dup, axis=1, kind="stable")
+    order = np.take_along_axis(order, back, axis=1)
+    ranked = np.take_along_axis(np.where(dup, np.inf, s_t), back, axis=1)
+    return order, ranked
+
+
+def _project_group(c: Vec, src: IntArray, seg: IntArray, starts: IntArray, owner: IntArray,
+                   nrm: Vec, bound: FloatArray, slack: FloatArray, widest: int) -> None:
+    """The projection for vehicles with three or more constraints (``widest`` at most: when
+    any vehicle in the call has more than ``PROJECTION_EDGES``, each keeps its tightest).
+
+    Each vehicle gets the candidate of :func:`_nearest_candidate` among its tightest
+    constraints. Most are told apart first without ranking them: the foot ``y`` on the
+    most violated constraint's hyperplane, else on the meet of that and the one most
+    violated at the foot, computed as the search computes it, is the candidate it picks
+    when ``y`` satisfies every other constraint by a margin ``delta`` with multipliers
+    ``mu >= 0`` (``c - y = sum mu_k n_k``): any candidate admissible within the
+    tolerance ``t`` then lies on another hyperplane, at least ``delta`` from ``y``, and
+    ``|c - z|^2 >= |c - y|^2 + delta^2 - 2 t sum mu`` puts it further than ``y`` once
+    ``delta^2 > 4 t sum mu`` (the feet on each of the meet's two hyperplanes are checked
+    to break the other's constraint).
+    """
+    count = _counts(starts, src.size)
+    m = min(PROJECTION_EDGES, widest)
+    # A command with no slack below zero is its own projection: only the others go on (the
+    # choice of each vehicle's constraints below is its own, whichever others are there).
+    tol = _RESIDUAL_M_S
+    smin = np.minimum.reduceat(slack, starts)
+    live = smin < -tol
+    if not live.any():
+        return
+    # The foot on the most violated constraint's hyperplane (a unique one), then the meet.
+    lo = (slack == smin[seg]).nonzero()[0]
+    one = live & (np.bincount(seg[lo], minlength=owner.size) == 1)
+    j = lo[one[seg[lo]]]
+    if j.size:
+        rows = seg[j]
+        r = -slack[j]  # = n . c - b, as the search computes it
+        nj = _take(nrm, j)
+        mu = r / _dot(nj, nj)
+        foot = tuple(x[owner[rows]] - mu * y for x, y in zip(c, nj, strict=True))
+        ei = one[seg].nonzero()[0]
+        slot = np.empty(owner.size, np.intp)
+        slot[rows] = np.arange(rows.size)
+        at = slot[seg[ei]]
+        v = _dot(_take(foot, at), _take(nrm, ei)) - bound[ei]
+        vj = _dot(foot, nj) - bound[j]
+        v[np.searchsorted(ei, j)] = -np.inf
+        first = np.zeros(rows.size, np.intp)  # each row's first edge among ei
+        np.cumsum(count[rows[:-1]], out=first[1:])
+        vk = np.maximum.reduceat(v, first)
+        good = (vj <= tol) & (vk < 0.0) & (vk * vk > 4.0 * tol * mu + 1e-12 * mu * mu)
+        ok = good.nonzero()[0]
+        for x, y in zip(c, foot, strict=True):
+            x[owner[rows[ok]]] = y[ok]
+        live[rows[ok]] = False
+        if not live.any():
+            return
+        if len(c) >= 2 and rows.size - ok.size <= _MEET_ROWS:
+            _project_meet(c, owner, nrm, bound, slack, count, rows, j, ei, at, first, v, vk, ~good, live,
+                          m if widest > m else 0)
+            if not live.any():
+                return
+    if not live.all():
+        ei = live[seg].nonzero()[0]
+        src, nrm, bound, slack = src[ei], _take(nrm, ei), bound[ei], slack[ei]
+        starts, owner, seg = _segments(src)
+        count = count[live]
     nv = owner.size
-    d = c.shape[1]
-    cs = c[owner]
-    width = int(np.diff(np.r_[starts, src.size]).max())
-    rank = np.arange(src.size) - starts[seg]
-    eid = np.full((nv, width), -1, np.intp)
-    eid[seg, rank] = np.arange(src.size)
-    m = min(PROJECTION_EDGES, width)
-    if width > m:
+    width = max(int(count.max()), m)
+    cell = seg * width + (np.arange(src.size) - starts[seg])  # place in the (V, width) table
+    table = np.full(nv * width, -1, np.intp)
+    table[cell] = np.arange(src.size)
+    if widest > m:
         # The tightest m, ties broken by the constraint itself (not by its place in the list),
         # so that the same set of constraints is kept in any order of vehicles and edges.
-        pad0 = eid < 0
-        e0 = np.where(pad0, 0, eid)
-        bnd = np.where(pad0, 0.0, bound[e0])
-        nr = np.where(pad0[..., None], 0.0, nrm[e0])
-        tight = np.where(pad0, np.inf, slack[e0])
-        order = np.lexsort([bnd, *(nr[..., k] for k in range(d - 1, -1, -1)), tight], axis=1)
-        s_b = np.take_along_axis(bnd, order, axis=1)
-        s_n = np.take_along_axis(nr, order[..., None], axis=1)
-        s_t = np.take_along_axis(tight, order, axis=1)
-        # Copies of one constraint (an obstacle point given twice) are neighbours once sorted:
-        # they count once, the copies go behind everything else.
-        dup = np.zeros(order.shape, np.bool_)
-        dup[:, 1:] = (s_b[:, 1:] == s_b[:, :-1]) & np.all(s_n[:, 1:] == s_n[:, :-1], axis=2)
-        back = np.argsort(dup, axis=1, kind="stable")
-        order = np.take_along_axis(order, back, axis=1)
-        ranked = np.take_along_axis(np.where(dup, np.inf, s_t), back, axis=1)
+        tight = np.full(nv * width, np.inf)
+        tight[cell] = slack
+        order = np.argsort(tight.reshape(nv, width), axis=1, kind="stable")
+        row0 = (np.arange(nv) * width)[:, None]
+        ranked = tight[order + row0]
+        if not np.isfinite(slack).all() or (
+                (ranked[:, 1:] == ranked[:, :-1]) & np.isfinite(ranked[:, 1:])).any():
+            order, ranked = _rank_exact(table.reshape(nv, width), nrm, bound, slack)  # equal slacks
         # Constraints tied with the m-th stay in too: a symmetric situation has no fair pick.
         cut = ranked[:, m - 1:m]
         margin = 1e-12 * (1.0 + np.abs(np.where(np.isfinite(cut), cut, 0.0)))
@@ -820,61 +1136,131 @@ def _project_group(c: FloatArray, src: IntArray, seg: IntArray, starts: IntArray
         if over.any():  # too many ties: keep only those strictly tighter than the tie
             tied[over] &= ranked[over] < cut[over] - margin[over]
         m = max(1, min(int(tied.sum(axis=1).max()), PROJECTION_EDGES_TIED))
-        eid = np.where(tied[:, :m], np.take_along_axis(eid, order[:, :m], axis=1), -1)
+        eid = np.where(tied[:, :m], table[order[:, :m] + row0], -1).T
     else:
-        eid = eid[:, :m]
+        eid = table.reshape(nv, width)[:, :m].T
+    # From here on the vehicles run along the last axis: (constraint or candidate, vehicle).
+    eid = np.ascontiguousarray(eid)
     pad = eid < 0
     if pad.any():
-        N = np.where(pad[..., None], 0.0, nrm[eid])  # (V, m, D)
-        b = np.where(pad, _FAR_M_S, bound[eid])      # (V, m); padding never binds
+        N = tuple(np.where(pad, 0.0, x[eid]) for x in nrm)  # (m, V) per coordinate
+        b = np.where(pad, _FAR_M_S, bound[eid])             # padding never binds
     else:
-        N, b = nrm[eid], bound[eid]
-    r = np.einsum("vmd,vd->vm", N, cs) - b       # > 0: violated
+        N, b = _take(nrm, eid), bound[eid]
+    cs = _take(c, owner)
+    r = _dot(N, cs) - b       # > 0: violated
+    _nearest_candidate(c, owner, N, b, cs, r, _dot(N, N))
 
-    cands = [cs[:, None, :]]
-    valid = [np.ones((nv, 1), np.bool_)]
+
+def _project_meet(c: Vec, owner: IntArray, nrm: Vec, bound: FloatArray, slack: FloatArray,
+                  count: IntArray, rows: IntArray, j: IntArray, ei: IntArray, at: IntArray, first: IntArray,
+                  v: FloatArray, vk: FloatArray, tried: BoolArray, live: BoolArray, ranked: int) -> None:
+    """The meet of two hyperplanes for the vehicles ``rows[tried]``, whose foot on the most
+    violated one (edge ``j``) breaks another constraint: that one's and ``j``'s, when it is
+    the candidate :func:`_nearest_candidate` would pick (see :func:`_project_group`).
+    ``ei`` are the rows' edges (``at`` the row of each, ``first`` each row's first), ``v``
+    the violations at the foot (-inf at ``j``), ``vk`` each row's largest. ``ranked`` is m
+    when the search ranks constraints by slack, 0 when it takes them in order. Sets those
+    commands and clears their ``live`` flags."""
+    tol = _RESIDUAL_M_S
+    # The constraint most violated at the foot, if only one is.
+    top = (v == vk[at]).nonzero()[0]
+    good = tried & (np.bincount(at[top], minlength=rows.size) == 1)
+    k = np.zeros(rows.size, np.intp)
+    k[at[top]] = ei[top]
+    if ranked:  # k among the tightest m (and no tie of more than PROJECTION_EDGES_TIED at the cut)
+        n_row = count[rows]
+        below = np.bincount(at, weights=slack[ei] < slack[k][at], minlength=rows.size)
+        good &= (n_row <= ranked) | ((n_row <= PROJECTION_EDGES_TIED) & (below <= ranked - 1))
+        e, f = j, k
+    else:  # in the order of the edges
+        e, f = np.minimum(j, k), np.maximum(j, k)
+    e, f = np.where(good, e, j), np.where(good, f, j)
+    ne, nf = _take(nrm, e), _take(nrm, f)
+    gee, gff = _dot(ne, ne), _dot(nf, nf)
+    gef = _dot(ne, nf)
+    det = gee * gff - gef * gef
+    ok2 = det > 1e-12 * np.maximum(gee * gff, 1e-300)
+    inv = np.where(ok2, 1.0 / np.where(ok2, det, 1.0), 0.0)
+    re, rf = -slack[e], -slack[f]
+    mue = (gff * re - gef * rf) * inv
+    muf = (gee * rf - gef * re) * inv
+    cs = tuple(x[owner[rows]] for x in c)
+    meet = tuple(x - mue * p - muf * q for x, p, q in zip(cs, ne, nf, strict=True))
+    w = _dot(_take(meet, at), _take(nrm, ei)) - bound[ei]
+    on_e, on_f = np.searchsorted(ei, e), np.searchsorted(ei, f)
+    we, wf = w[on_e], w[on_f]
+    w[on_e] = -np.inf
+    w[on_f] = -np.inf
+    wo = np.maximum.reduceat(w, first)
+    # Each foot on one of the two hyperplanes breaks the other's constraint (by twice the
+    # tolerance: the rounding of these against the search's is far smaller).
+    fe = rf - (re / gee) * gef
+    ff = re - (rf / gff) * gef
+    lam = mue + muf
+    good &= (ok2 & (e != f) & (mue >= 0.0) & (muf >= 0.0) & (np.abs(we) <= tol) & (np.abs(wf) <= tol)
+             & (fe > 2.0 * tol) & (ff > 2.0 * tol) & (wo < 0.0)
+             & (wo * wo > 4.0 * tol * lam + 1e-12 * lam * lam))
+    ok = good.nonzero()[0]
+    for x, y in zip(c, meet, strict=True):
+        x[owner[rows[ok]]] = y[ok]
+    live[rows[ok]] = False
+
+
+def _nearest_candidate(c: Vec, owner: IntArray, N: Vec, b: FloatArray, cs: Vec, r: FloatArray,
+                       nn: FloatArray) -> None:
+    """Set each vehicle's (column's) command to the nearest admissible candidate: the command,
+    its foot on one constraint's hyperplane, on the meet of two or (3-D) three of them."""
+    m, nv = r.shape
+    d = len(c)
+    cands: list[Vec] = [tuple(x[None, :] for x in cs)]
+    valid = [np.ones((1, nv), np.bool_)]
     # One constraint: its hyperplane.
-    nn = np.einsum("vmd,vmd->vm", N, N)
     ok1 = nn > 0.0
     mu = np.where(ok1, r / np.where(ok1, nn, 1.0), 0.0)
-    cands.append(cs[:, None, :] - mu[..., None] * N)
+    cands.append(tuple(x - mu * y for x, y in zip(cs, N, strict=True)))
     valid.append(ok1)
     if d >= 2 and m >= 2:
         e, f = _combinations(m, 2)
-        ne, nf = N[:, e], N[:, f]
-        gee, gff = nn[:, e], nn[:, f]
-        gef = np.einsum("vpd,vpd->vp", ne, nf)
+        ne, nf = _take(N, e), _take(N, f)
+        gee, gff = nn[e], nn[f]
+        gef = _dot(ne, nf)
         det = gee * gff - gef * gef
         ok2 = det > 1e-12 * np.maximum(gee * gff, 1e-300)
         inv = np.where(ok2, 1.0 / np.where(ok2, det, 1.0), 0.0)
-        re, rf = r[:, e], r[:, f]
+        re, rf = r[e], r[f]
         mue = (gff * re - gef * rf) * inv
         muf = (gee * rf - gef * re) * inv
-        cands.append(cs[:, None, :] - mue[..., None] * ne - muf[..., None] * nf)
+        cands.append(tuple(x - mue * p - muf * q for x, p, q in zip(cs, ne, nf, strict=True)))
         valid.append(ok2)
     if d == 3 and m >= 3:
         e, f, g = _combinations(m, 3)
-        n1, n2, n3 = N[:, e], N[:, f], N[:, g]
-        c23, c31, c12 = np.cross(n2, n3), np.cross(n3, n1), np.cross(n1, n2)
-        det3 = np.einsum("vtd,vtd->vt", n1, c23)
-        scale = np.sqrt(nn[:, e] * nn[:, f] * nn[:, g])
+        n1, n2, n3 = _take(N, e), _take(N, f), _take(N, g)
+        c23, c31, c12 = _cross(n2, n3), _cross(n3, n1), _cross(n1, n2)
+        det3 = _dot(n1, c23)
+        scale = np.sqrt(nn[e] * nn[f] * nn[g])
         ok3 = np.abs(det3) > 1e-9 * np.maximum(scale, 1e-300)
         inv3 = np.where(ok3, 1.0 / np.where(ok3, det3, 1.0), 0.0)
-        cands.append((b[:, e, None] * c23 + b[:, f, None] * c31 + b[:, g, None] * c12) * inv3[..., None])
+        be, bf, bg = b[e], b[f], b[g]
+        cands.append(tuple((be * p + bf * q + bg * s) * inv3 for p, q, s in zip(c23, c31, c12, strict=True)))
         valid.append(ok3)
-    x = np.concatenate(cands, axis=1)  # (V, C, D)
-    viol = np.matmul(x, N.transpose(0, 2, 1)) - b[:, None, :]  # (V, C, m)
-    feasible = np.concatenate(valid, axis=1) & (viol.max(axis=2) <= _RESIDUAL_M_S)
-    dx = x - cs[:, None, :]
-    dist2 = np.where(feasible, np.einsum("vcd,vcd->vc", dx, dx), np.inf)
-    best = np.argmin(dist2, axis=1)
-    found = np.isfinite(dist2[np.arange(nv), best])
-    choice = x[np.arange(nv), best]
-    moved = found & (best > 0)  # best == 0: the command was feasible already
-    c[owner[moved]] = choice[moved]
+    x = tuple(np.concatenate([v[k] for v in cands]) for k in range(d))  # (C, V) per coordinate
+    viol = x[0][None] * N[0][:, None]  # (m, C, V)
+    for xk, nk in zip(x[1:], N[1:], strict=True):
+        viol += xk[None] * nk[:, None]
+    viol -= b[:, None]
+    feasible = np.concatenate(valid) & (viol.max(axis=0) <= _RESIDUAL_M_S)
+    dx = tuple(xk - ck for xk, ck in zip(x, cs, strict=True))
+    dist2 = np.where(feasible, _dot(dx, dx), np.inf)
+    best = np.argmin(dist2, axis=0)
+    at = best * nv + np.arange(nv)
+    moved = (np.isfinite(dist2.reshape(-1)[at]) & (best > 0)).nonzero()[0]  # best 0: feasible already
+    rows, at = owner[moved], at[moved]
+    for xc, xk in zip(c, x, strict=True):
+        xc[rows] = xk.reshape(-1)[at]
 
 
-def _brake_first(c: FloatArray, brake_dir: FloatArray, vel: FloatArray, owner: IntArray) -> None:
+def _brake_first(c: Vec, brake_dir: Vec, vel: Vec, owner: IntArray) -> None:
     """While a vehicle has to brake, limit the turn it is asked for to the braking itself.
 
     An autopilot that applies one acceleration limit to the whole velocity error (the
@@ -885,36 +1271,45 @@ def _brake_first(c: FloatArray, brake_dir: FloatArray, vel: FloatArray, owner: I
     ``TURN_RATIO * du``, so at least ``1 / sqrt(1 + TURN_RATIO^2)`` of the acceleration
     brakes along u: what the barrier plans with (``BRAKE_SHARE``).
     """
-    bn = np.sqrt(np.einsum("od,od->o", brake_dir, brake_dir))
+    bn = np.sqrt(_dot(brake_dir, brake_dir))
     has = bn > 0.0
-    if not has.any():
-        return
-    rows = owner[has]
-    u = brake_dir[has] / bn[has, None]
-    change = c[rows] - vel[rows]
-    du = -np.einsum("od,od->o", change, u)  # > 0: braking along u
-    across = change + du[:, None] * u
-    an = np.sqrt(np.einsum("od,od->o", across, across))
+    if has.all():
+        rows = owner
+        u = tuple(x / bn for x in brake_dir)
+    else:
+        hi = has.nonzero()[0]
+        if hi.size == 0:
+            return
+        rows = owner[hi]
+        u = tuple(x[hi] / bn[hi] for x in brake_dir)
+    change = tuple(x[rows] - v[rows] for x, v in zip(c, vel, strict=True))
+    du = -_dot(change, u)  # > 0: braking along u
+    across = tuple(x + du * y for x, y in zip(change, u, strict=True))
+    an = np.sqrt(_dot(across, across))
     allowed = TURN_RATIO * np.maximum(du, 0.0)
-    cut = an > allowed
-    if not cut.any():
+    cut = (an > allowed).nonzero()[0]
+    if cut.size == 0:
         return
     keep = allowed[cut] / an[cut]
-    c[rows[cut]] -= (1.0 - keep)[:, None] * across[cut]
+    rows = rows[cut]
+    for x, y in zip(c, across, strict=True):
+        x[rows] -= (1.0 - keep) * y[cut]
 
 
-def _shrink(c: FloatArray, src: IntArray, starts: IntArray, owner: IntArray, nrm: FloatArray,
+def _shrink(c: Vec, src: IntArray, starts: IntArray, owner: IntArray, nrm: Vec,
             bound: FloatArray, cap: FloatArray) -> None:
     """Scale commands towards zero (in place) until the speed cap and every bound >= 0 hold.
 
     Zero satisfies them all, so after this no vehicle is asked to close on a guarded
     neighbour or an obstacle faster than its limit, whatever the projection left.
     """
-    sp = np.sqrt(np.einsum("od,od->o", c[owner], c[owner]))
-    long = sp > cap[owner]
-    if long.any():
-        c[owner[long]] *= (cap[owner[long]] / sp[long])[:, None]
-    cn = np.einsum("ed,ed->e", c[src], nrm)
+    c_o = _take(c, owner)
+    sp = np.sqrt(_dot(c_o, c_o))
+    cap_o = cap[owner]
+    long = (sp > cap_o).nonzero()[0]
+    if long.size:
+        _scale_rows(c, owner[long], cap_o[long] / sp[long])
+    cn = _dot(_take(c, src), nrm)
     # Rounding left by the projection (1e-16 m/s) is no reason to stop a vehicle dead.
     need = (cn > bound + _RESIDUAL_M_S) & (bound >= 0.0)
     if not need.any():
@@ -922,5 +1317,5 @@ def _shrink(c: FloatArray, src: IntArray, starts: IntArray, owner: IntArray, nrm
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(need, bound / np.where(need, cn, 1.0), 1.0)
     lam = np.minimum.reduceat(ratio, starts)
-    shrink = lam < 1.0
-    c[owner[shrink]] *= lam[shrink, None]
+    shrink = (lam < 1.0).nonzero()[0]
+    _scale_rows(c, owner[shrink], lam[shrink])

@@ -360,8 +360,9 @@ def test_a_very_long_delay_holds_the_flock(f, delay) -> None:
             gap[i] = np.linalg.norm(others - f["pos"][i], axis=1).min() - 1.0 - f["unc"][i]
     near = gap < 5.0
     speed = np.linalg.norm(res.velocity, axis=1)
-    # speed x delay must fit in the gap: under a metre in 10 s means holding
-    assert np.all(speed[near] * delay <= np.maximum(gap[near], 0.0) + 1e-9)
+    # speed x delay must fit in the gap, or in the creep's hysteresis (0.5 m) inside the
+    # margin, where the edges forbid closing on anything: under a metre in 10 s is holding
+    assert np.all(speed[near] * delay <= np.maximum(gap[near], 0.5) + 1e-9)
     assert np.all(speed[near] <= 0.5)
 
 
@@ -450,6 +451,41 @@ def test_large_flock_tree_search_matches_dense() -> None:
     dense = guard(pos[None], vel[None], cmd[None], P, obstacles=obs)  # a batch of one: dense pairs
     np.testing.assert_allclose(tree.velocity, dense.velocity[0], rtol=0, atol=1e-12)
     assert np.array_equal(tree.intervened, dense.intervened[0])
+    assert tree.intervened.any() and not tree.intervened.all()
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_tree_search_matches_dense_with_stragglers_unguarded_and_state(dims) -> None:
+    # One episode above DENSE_MAX_N: the tree is queried once at the largest reach, a
+    # vehicle far from the rest gets a search of its own, and obstacle points (a NaN row,
+    # a point given twice) are merged in by key; a batch of one uses the dense array.
+    from swarmctl.guard import DENSE_MAX_N
+
+    rng = np.random.default_rng(17 + dims)
+    n = DENSE_MAX_N + 40
+    pos = rng.uniform(0, 40, (n, dims))
+    pos[0] = 400.0  # a straggler: its nearest neighbour is far beyond anyone's reach
+    pos[1] = pos[2] + 0.5  # a pair inside the margin
+    vel = rng.normal(0, 2, (n, dims))
+    cmd = rng.normal(0, 3, (n, dims))
+    unc = rng.uniform(0, 0.5, n)
+    act = rng.uniform(size=n) > 0.2
+    act[0] = True
+    obs = rng.uniform(0, 40, (12, dims))
+    obs[3] = np.nan
+    obs[5] = obs[4]
+    params = replace(P, delay_s=0.4)
+    s_tree, s_dense = GuardState(0.1), GuardState(0.1)
+    for _ in range(4):  # with hysteresis flags and the pipeline after the first tick
+        tree = guard(pos, vel, cmd, params, uncertainty_m=unc, obstacles=obs, active=act, state=s_tree)
+        dense = guard(pos[None], vel[None], cmd[None], params, uncertainty_m=unc[None], obstacles=obs,
+                      active=act[None], state=s_dense)
+        np.testing.assert_allclose(tree.velocity, dense.velocity[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(tree.speed_limit_m_s, dense.speed_limit_m_s[0], rtol=0, atol=1e-12)
+        assert np.array_equal(tree.intervened, dense.intervened[0])
+        assert s_tree.engaged_edges == s_dense.engaged_edges
+        pos = pos + 0.1 * tree.velocity
+        vel = tree.velocity
     assert tree.intervened.any() and not tree.intervened.all()
 
 
