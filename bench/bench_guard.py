@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.bench_flocking import median_s
+from swarmctl.estimator import CommandHistory, predict
 from swarmctl.guard import GuardParams, GuardResult, GuardState, guard
 
 SPACING_M = 6.0     # lattice spacing of the flock (nearest neighbours 4-8 m apart)
@@ -48,11 +49,37 @@ def flock(n: int, rng: np.random.Generator, batch: int | None = None) -> dict[st
     return {"pos": pos, "vel": vel, "cmd": cmd, "obstacles": obstacles, "age": age}
 
 
-def tick(case: dict[str, np.ndarray], params: GuardParams, state: GuardState | None) -> GuardResult:
+PERIOD_S = 0.05    # the controller's default 20 Hz
+
+
+def history(case: dict[str, np.ndarray], seconds: float = 4.0) -> CommandHistory:
+    """What the controller sent over the last ``seconds``: commands near the velocities."""
+    n = case["vel"].shape[-2]
+    h = CommandHistory(n, PERIOD_S, seconds)
+    rng = np.random.default_rng(1)
+    for k in range(h.size):
+        c = np.zeros((n, 3))
+        c[:, :2] = case["vel"] + rng.normal(0.0, 0.3, size=case["vel"].shape)
+        h.record(k * PERIOD_S, c, np.ones(n, np.bool_))
+    return h
+
+
+def tick(case: dict[str, np.ndarray], params: GuardParams, state: GuardState | None,
+         sent: CommandHistory | None = None) -> GuardResult:
+    """The estimator (swarmctl.estimator.predict, bounded by the commands sent) and the guard."""
     age = case["age"]
-    predicted = case["pos"] + case["vel"] * age[..., None]
-    # GNSS noise plus speed x the error of the age estimate (20 ms)
-    uncertainty = 0.3 + np.sqrt(np.einsum("...d,...d->...", case["vel"], case["vel"])) * 0.02
+    if sent is None or case["pos"].ndim != 2:
+        predicted = case["pos"] + case["vel"] * age[..., None]
+        speed = np.sqrt(np.einsum("...d,...d->...", case["vel"], case["vel"]))
+        uncertainty = 0.3 + speed * 0.02 + 0.5 * params.max_decel_m_s2 * age * age
+    else:
+        n = case["pos"].shape[0]
+        pos3 = np.column_stack([case["pos"], np.full(n, -10.0)])
+        vel3 = np.column_stack([case["vel"], np.zeros(n)])
+        est = predict(pos3, vel3, age, np.full(n, params.delay_s), clock_error_s=np.full(n, 0.02),
+                      position_error_m=0.3, max_accel_m_s2=params.max_decel_m_s2, history=sent,
+                      now_s=float(sent.time_s.max()), fastest_way_out_s=np.full(n, 0.01))  # fmt: skip
+        predicted, uncertainty = est.now_ned_m[:, :2], est.uncertainty_m
     return guard(predicted, case["vel"], case["cmd"], params, uncertainty_m=uncertainty,
                  obstacles=case["obstacles"], state=state)
 
@@ -71,9 +98,12 @@ def main() -> None:
     cases.append(("batch 200 x N=10", flock(10, rng, batch=200), GuardParams(min_separation_m=2.0)))
 
     for name, case, params in cases:
-        state = GuardState()
-        sec = median_s(functools.partial(tick, case, params, state), args.repeat)
-        once = tick(case, params, None)
+        state = GuardState(period_s=PERIOD_S)  # as the controller: it knows the pipeline
+        sent = history(case) if case["pos"].ndim == 2 else None
+        for _ in range(state._window(params.delay_s)):  # fill the pipeline first
+            tick(case, params, state, sent)
+        sec = median_s(functools.partial(tick, case, params, state, sent), args.repeat)
+        once = tick(case, params, None, sent)
         rows.append({"case": name, "ms": sec * 1e3, "changed": float(once.intervened.mean()),
                      "limit_m_s": float(np.median(once.speed_limit_m_s))})
 

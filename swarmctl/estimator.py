@@ -90,12 +90,14 @@ class CommandHistory:
             oldest = float(self.time_s[: self.count].min()) if self.count else math.inf
         else:
             oldest = float(self.time_s.min())
-        t = self.time_s[:, None]  # (H, 1)
-        inside = (t >= since_s[None, :]) & (t <= until_s[None, :])  # (H, N)
-        diff = self.commands_ned_m_s - velocity_ned_m_s[None, :, :]
+        # Only the rows some vehicle's window reaches (a second or two of a longer history).
+        rows = np.flatnonzero((self.time_s >= since_s.min()) & (self.time_s <= until_s.max()))
+        t = self.time_s[rows, None]  # (R, 1)
+        inside = (t >= since_s[None, :]) & (t <= until_s[None, :])  # (R, N)
+        diff = self.commands_ned_m_s[rows] - velocity_ned_m_s[None, :, :]
         norm = np.sqrt(np.einsum("hnd,hnd->hn", diff, diff))  # NaN where not sent
         norm = np.where(inside, norm, 0.0)
-        out: FloatArray = norm.max(axis=0)  # NaN propagates: a gap in the window is unknown
+        out: FloatArray = norm.max(axis=0, initial=0.0)  # NaN propagates: a gap in the window is unknown
         # The command in force when the window opened was sent before it: it needs one more.
         out = np.where(np.isnan(out) | (since_s <= oldest), np.inf, out)
         return out if out.shape == (n,) else np.full(n, np.inf)
