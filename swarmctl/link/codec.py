@@ -7,8 +7,11 @@ common.xml) pymavlink's bundled dialect lacks (:meth:`Encoder.timesync`,
 :func:`timesync_fields`).
 
 One :class:`Encoder` per network numbers and (optionally) signs every outgoing
-packet; one :class:`Decoder` per byte source (a UDP peer or a stream) keeps that
-source's partial-packet buffer. Malformed bytes become a ``bad`` count, never an
+packet, per :class:`Link` (one destination: what one receiver sees): each link
+has its own sequence number and signing link id, and every signed frame is
+stamped from the wall clock (see :meth:`Encoder.signing_timestamp`). One
+:class:`Decoder` per byte source (a UDP peer or a stream) keeps that source's
+partial-packet buffer. Malformed bytes become a ``bad`` count, never an
 exception.
 """
 
@@ -17,13 +20,14 @@ from __future__ import annotations
 import logging
 import struct
 import time
+from collections.abc import Hashable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarmctl.link.framing import crc16_mcrf4xx, frame_payload, frame_v2
+from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, crc16_mcrf4xx, frame_payload, frame_v2
 
-__all__ = ["Decoder", "Encoder", "MavMessage", "mavlink", "timesync_fields"]
+__all__ = ["Decoder", "Encoder", "Link", "MavMessage", "mavlink", "timesync_fields"]
 
 log = logging.getLogger(__name__)
 
@@ -37,12 +41,16 @@ _TIMESYNC = struct.Struct("<qqBB")
 _TIMESYNC_ID = mavlink.MAVLINK_MSG_ID_TIMESYNC
 _TIMESYNC_CRC_EXTRA = mavlink.MAVLink_timesync_message.crc_extra  # extensions do not change it
 
-# MAVLink signing timestamps count 10 us units since 2015-01-01 00:00 UTC.
-_SIGNING_EPOCH_S = 1420070400
+# The signing epoch, 2015-01-01 00:00 UTC, in signing timestamp units (10 us).
+_SIGNING_EPOCH_10US = int(SIGNING_EPOCH_UNIX_S) * 100_000
 
 
 def _signing_timestamp() -> int:
-    return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+    """The wall clock as a MAVLink signing timestamp: 10 us units since 2015-01-01 00:00 UTC.
+
+    The epoch is pymavlink's (``mavutil.setup_signing``: ``epoch_offset = 1420070400``).
+    """
+    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 def _make(system_id: int, component_id: int, key: bytes | None, link_id: int) -> Any:
@@ -59,8 +67,29 @@ def _make(system_id: int, component_id: int, key: bytes | None, link_id: int) ->
     return mav
 
 
+class Link:
+    """One outgoing stream (one destination): its sequence number and signing link id.
+
+    A receiver counts loss from gaps in the sequence numbers it sees, so each
+    destination gets its own counter: frames to other destinations do not show as gaps.
+    """
+
+    __slots__ = ("link_id", "seq")
+
+    def __init__(self, link_id: int) -> None:
+        self.link_id = link_id
+        self.seq = 0
+
+    def __repr__(self) -> str:
+        return f"Link(link_id={self.link_id}, seq={self.seq})"
+
+
 class Encoder:
-    """Packs messages as the ground station (default system 255, component 190)."""
+    """Packs messages as the ground station (default system 255, component 190).
+
+    Every method takes the :class:`Link` the frame goes out on (from :meth:`link`);
+    without one, the encoder's default link (link id ``link_id``).
+    """
 
     def __init__(
         self,
@@ -70,13 +99,58 @@ class Encoder:
         link_id: int = 0,
     ) -> None:
         self.mav: Any = _make(system_id, component_id, signing_key, link_id)
+        self.system_id = system_id
+        self.component_id = component_id
+        self._key = signing_key
+        self._links: dict[Hashable, Link] = {}
+        self._next_link_id = link_id
+        # The last signing timestamp sent per link id: the spec's stream is (system,
+        # component, link id), and its timestamps must increase.
+        self._last_timestamp = [0] * 256
 
-    def pack(self, msg: MavMessage) -> bytes:
+    def link(self, key: Hashable = None) -> Link:
+        """The link named ``key`` (any hashable, e.g. (transport, peer)), made on first use.
+
+        Link ids count up from the constructor's ``link_id`` in order of first use
+        (modulo 256: past 256 links, ids are shared, and so is their timestamp).
+        """
+        link = self._links.get(key)
+        if link is None:
+            link = self._links[key] = Link(self._next_link_id & 0xFF)
+            self._next_link_id += 1
+        return link
+
+    def signing_timestamp(self, link_id: int) -> int:
+        """The next signing timestamp on ``link_id``: the wall clock, but never behind the last + 1.
+
+        MAVLink signing timestamps are 10 us units since 2015-01-01 00:00 UTC and must
+        increase on each (system, component, link id) stream. Read from the wall clock
+        (``time.time_ns()``) for every frame, so they follow it: a receiver rejects a
+        new stream whose timestamp is over a minute behind its own clock. If the wall
+        clock steps back, or one link sends more than one frame per 10 us, they go on
+        counting up from the last one instead.
+        """
+        now = time.time_ns() // 10_000 - _SIGNING_EPOCH_10US
+        last = self._last_timestamp
+        ts = last[link_id] + 1
+        if now > ts:
+            ts = now
+        last[link_id] = ts
+        return ts
+
+    def pack(self, msg: MavMessage, link: Link | None = None) -> bytes:
+        if link is None:
+            link = self.link()
         mav = self.mav
+        # pymavlink numbers and stamps from its MAVLink object: give it this link's state.
+        mav.seq = link.seq
+        if self._key is not None:
+            mav.signing.link_id = link.link_id
+            mav.signing.timestamp = self.signing_timestamp(link.link_id)
         data: bytes = msg.pack(mav)
         # pymavlink advances the sequence only in MAVLink.send(), which writes to a file;
         # we only pack, so advance it here (receivers count loss from sequence gaps).
-        mav.seq = (mav.seq + 1) % 256
+        link.seq = (link.seq + 1) & 0xFF
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(data)
         return data
@@ -89,35 +163,44 @@ class Encoder:
         velocity_ned_m_s: tuple[float, float, float],
         type_mask: int,
         frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+        link: Link | None = None,
     ) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED with only velocity set: the control loop's hot message.
 
         The same bytes :meth:`pack` gives for the pymavlink message (tests compare them),
         framed directly because at 250 vehicles x 20 Hz pymavlink's generic pack was
-        most of a tick. Shares pymavlink's sequence number and signing timestamp, so
-        packets from both paths interleave on one stream.
+        most of a tick. Shares the link's sequence number and signing timestamp with
+        :meth:`pack`, so packets from both paths interleave on one stream.
         """
         vn, ve, vd = velocity_ned_m_s
         payload = _SETPOINT_LOCAL_NED.pack(
             time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0,
             type_mask, target_system, target_component, frame,
         )  # fmt: skip
-        return self._frame(_SETPOINT_ID, _SETPOINT_CRC_EXTRA, payload)
+        return self._frame(_SETPOINT_ID, _SETPOINT_CRC_EXTRA, payload, link)
 
-    def timesync(self, tc1_ns: int, ts1_ns: int, target_system: int = 0, target_component: int = 0) -> bytes:
+    def timesync(
+        self,
+        tc1_ns: int,
+        ts1_ns: int,
+        target_system: int = 0,
+        target_component: int = 0,
+        link: Link | None = None,
+    ) -> bytes:
         """TIMESYNC with its target fields (a request: ``tc1_ns = 0``; an answer: our clock)."""
         payload = _TIMESYNC.pack(tc1_ns, ts1_ns, target_system & 0xFF, target_component & 0xFF)
-        return self._frame(_TIMESYNC_ID, _TIMESYNC_CRC_EXTRA, payload)
+        return self._frame(_TIMESYNC_ID, _TIMESYNC_CRC_EXTRA, payload, link)
 
-    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-        mav = self.mav
-        seq = mav.seq
-        mav.seq = (seq + 1) % 256
+    def _frame(self, msgid: int, crc_extra: int, payload: bytes, link: Link | None) -> bytes:
+        if link is None:
+            link = self.link()
+        seq = link.seq
+        link.seq = (seq + 1) & 0xFF
         signing = None
-        if mav.signing.sign_outgoing:
-            signing = (mav.signing.secret_key, mav.signing.link_id, mav.signing.timestamp)
-            mav.signing.timestamp += 1
-        data = frame_v2(msgid, crc_extra, payload, seq, mav.srcSystem, mav.srcComponent, signing)
+        if self._key is not None:
+            signing = (self._key, link.link_id, self.signing_timestamp(link.link_id))
+        data = frame_v2(msgid, crc_extra, payload, seq, self.system_id, self.component_id, signing)
+        mav = self.mav
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(data)
         return data

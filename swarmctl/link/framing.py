@@ -17,7 +17,8 @@ __all__ = ["SIGNING_EPOCH_UNIX_S", "crc16_mcrf4xx", "frame_payload", "frame_v2"]
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _INCOMPAT_SIGNED = 0x01
-# MAVLink signing timestamps count 10 microsecond units since 2015-01-01 00:00 UTC.
+# MAVLink signing timestamps count 10 microsecond units since 2015-01-01 00:00 UTC
+# (pymavlink's mavutil.setup_signing: epoch_offset = 1420070400).
 SIGNING_EPOCH_UNIX_S = 1420070400.0
 _EXTRA = [bytes((i,)) for i in range(256)]
 

@@ -3,7 +3,9 @@
 Incoming packets are decoded per byte source, then routed by (system id, message
 id) through ``_HANDLERS``; a message type without a handler is ignored. The
 network also sends the ground station's 1 Hz heartbeat, numbers and signs
-outgoing packets, matches COMMAND_ACKs to outstanding commands (futures with
+outgoing packets (per destination: each peer of a listening link, or the one far
+end of any other link, has its own sequence numbers and signing link id, see
+:meth:`Network.link_of`), matches COMMAND_ACKs to outstanding commands (futures with
 timeout and retries), and flags two kinds of trouble: two sources claiming one
 system id, and a vehicle whose heartbeat names another autopilot than expected.
 
@@ -27,7 +29,7 @@ from types import TracebackType
 from typing import Any
 
 from swarmctl.link.clock import Clock, WallClock
-from swarmctl.link.codec import Decoder, Encoder, MavMessage, mavlink, timesync_fields
+from swarmctl.link.codec import Decoder, Encoder, Link, MavMessage, mavlink, timesync_fields
 from swarmctl.link.transport import Peer, Transport, open_transport
 from swarmctl.link.vehicle import GlobalPosition, SensedRanges, VehicleState
 from swarmctl.urls import Endpoint, parse_url
@@ -411,24 +413,35 @@ class Network:
             for tap in self.taps:
                 tap("out", data, time.time())
 
+    def link_of(self, transport: Transport, peer: Peer) -> Link:
+        """The outgoing stream to one destination: its sequence numbers and signing link id.
+
+        A destination is what one receiver sees: a peer of a listening link (udpin,
+        tcpin), or the far end of any other link (udpout, tcp, serial: ``peer`` is
+        ignored there, as the transport ignores it). Vehicles behind one destination
+        (a shared port, a radio, a router) share its stream; a vehicle on a port of its
+        own sees only its own frames, numbered without gaps.
+        """
+        return self._encoder.link((transport.endpoint.key, peer if transport.addresses_peers else None))
+
     def send(self, system_id: int, msg: MavMessage) -> bool:
         """Send to the link a vehicle was heard on; False if it has not been heard yet."""
         v = self.vehicles.get(system_id)
         if v is None or v.transport is None:
             return False
-        self._emit(v.transport, v.peer, self._encoder.pack(msg))
+        self._emit(v.transport, v.peer, self._encoder.pack(msg, self.link_of(v.transport, v.peer)))
         return True
 
     def _send_heartbeat_on(self, transport: Transport) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
             _GCS_TYPE, _AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
-        data = self._encoder.pack(msg)
-        if transport.endpoint.scheme in ("udpin", "tcpin"):
+        if transport.addresses_peers:
+            # One frame per peer, numbered on that peer's stream.
             for peer in list(self._peers.get(transport.endpoint.key, ())):
-                self._emit(transport, peer, data)
+                self._emit(transport, peer, self._encoder.pack(msg, self.link_of(transport, peer)))
         else:
-            self._emit(transport, None, data)
+            self._emit(transport, None, self._encoder.pack(msg, self.link_of(transport, None)))
 
     async def _heartbeat_loop(self) -> None:
         deadline = self.clock.now()
@@ -468,14 +481,16 @@ class Network:
         if v is None or v.transport is None:
             return False
         ts1 = v.timesync.request(self.clock.now())
-        self._emit(v.transport, v.peer, self._encoder.timesync(0, ts1, system_id, v.component_id))
+        link = self.link_of(v.transport, v.peer)
+        self._emit(v.transport, v.peer, self._encoder.timesync(0, ts1, system_id, v.component_id, link))
         return True
 
     def _answer_timesync(self, v: VehicleState, ts1: int, component_id: int) -> None:
         if v.transport is None:
             return
         tc1 = max(1, round(self.clock.now() * 1e9))  # tc1 = 0 would read as a request
-        self._emit(v.transport, v.peer, self._encoder.timesync(tc1, ts1, v.system_id, component_id))
+        link = self.link_of(v.transport, v.peer)
+        self._emit(v.transport, v.peer, self._encoder.timesync(tc1, ts1, v.system_id, component_id, link))
 
     def send_velocity_ned(self, system_id: int, velocity_ned_m_s: Iterable[float]) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED, velocity only (type_mask 0x0DC7), frame LOCAL_NED."""
@@ -486,18 +501,22 @@ class Network:
     ) -> list[bool]:
         """The control loop's batch form of :meth:`send_velocity_ned`: one tick, many vehicles.
 
-        One timestamp per batch, and the codec's direct setpoint framing: at 250
+        One time_boot_ms per batch, and the codec's direct setpoint framing: at 250
         vehicles x 20 Hz, pymavlink's generic pack was most of a tick.
         """
         boot_ms = self.time_boot_ms()
         out = []
         frame = self._encoder.velocity_setpoint
+        link_of = self.link_of
         for sid, (vn, ve, vd) in zip(system_ids, velocities_ned_m_s, strict=True):
             v = self.vehicles.get(sid)
             if v is None or v.transport is None:
                 out.append(False)
                 continue
-            data = frame(boot_ms, sid, v.component_id, (float(vn), float(ve), float(vd)), VELOCITY_TYPE_MASK)
+            data = frame(
+                boot_ms, sid, v.component_id, (float(vn), float(ve), float(vd)), VELOCITY_TYPE_MASK,
+                link=link_of(v.transport, v.peer),
+            )  # fmt: skip
             self._emit(v.transport, v.peer, data)
             out.append(True)
         return out

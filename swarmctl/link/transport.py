@@ -2,7 +2,8 @@
 
 A transport delivers ``(data, peer)`` to one callback, ``peer`` being the remote
 address for UDP (so replies can go back to whoever spoke) or ``None`` for streams.
-``send(data, peer)`` writes; for ``udpout``/streams ``peer`` is ignored.
+``send(data, peer)`` writes; for ``udpout``/streams ``peer`` is ignored
+(``addresses_peers`` is False: everything goes to the one far end).
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ class Transport:
     """Common base: ``endpoint``, ``is_datagram``, ``send``, ``close``; bytes counters."""
 
     is_datagram = True
+    # Whether ``send`` goes to the ``peer`` it is given (udpin, tcpin: each peer is a
+    # destination of its own) or ignores it (udpout, streams: one destination).
+    addresses_peers = False
 
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
@@ -65,6 +69,7 @@ class UdpTransport(Transport):
     def __init__(self, endpoint: Endpoint, receiver: Receiver) -> None:
         super().__init__(endpoint)
         self.receiver = receiver
+        self.addresses_peers = endpoint.scheme == "udpin"
         self._transport: asyncio.DatagramTransport | None = None
         self._default_peer: tuple[str, int] | None = None
 
@@ -99,7 +104,7 @@ class UdpTransport(Transport):
         return (str(addr[0]), int(addr[1]))
 
     def send(self, data: bytes, peer: Peer = None) -> None:
-        target = peer if self.endpoint.scheme == "udpin" else self._default_peer
+        target = peer if self.addresses_peers else self._default_peer
         if self._transport is None or target is None:
             return
         try:
@@ -201,6 +206,7 @@ class TcpServerTransport(Transport):
     """``tcpin``: accepts connections; each is a peer, as a UDP sender is for ``udpin``."""
 
     is_datagram = False
+    addresses_peers = True
 
     def __init__(self, endpoint: Endpoint, receiver: Receiver) -> None:
         super().__init__(endpoint)

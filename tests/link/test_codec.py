@@ -76,16 +76,17 @@ def _reference(key: bytes | None, seq: int, timestamp: int) -> mavlink.MAVLink:
 def test_fast_velocity_setpoint_is_byte_identical_to_pymavlink(velocity, target, seq, signed):
     key = bytes(range(32)) if signed else None
     enc = Encoder(255, 190, signing_key=key)
-    enc.mav.seq = seq
-    ts = enc.mav.signing.timestamp
+    link = enc.link()
+    link.seq = seq
     fast = enc.velocity_setpoint(123456, target, 1, velocity, 0x0DC7)
+    ts = int.from_bytes(fast[-12:-6], "little") if signed else 0  # stamped from the wall clock
     ref = _reference(key, seq, ts)
     msg = mavlink.MAVLink_set_position_target_local_ned_message(
         123456, target, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DC7,
         0.0, 0.0, 0.0, *velocity, 0.0, 0.0, 0.0, 0.0, 0.0,
     )  # fmt: skip
     assert fast == msg.pack(ref)
-    assert enc.mav.seq == (seq + 1) % 256  # the stream's sequence advanced once
+    assert link.seq == (seq + 1) % 256  # the stream's sequence advanced once
 
 
 def test_sequence_numbers_advance_across_both_packing_paths():
