@@ -9,11 +9,14 @@ Gauss-Markov, 5 s correlation time) and wind. For each cell and scheme:
   collisions are the SITL's crash events, the minimum separation is the smallest
   true distance between two airborne vehicles, sampled every 50 ms of sim time
   from the SITL's ground truth, never the controller's view;
-- fast-time cells run the same condition through ``swarmctl experiment``'s link
-  and sensing model, when it is available (``--fast``).
+- fast-time cells (``--fast``: as well, ``--fast-only``: only them) run the same
+  condition through ``swarmctl experiment``'s link and sensing model on
+  ``missions/metres-obstacles.yaml``, ``--episodes`` episodes per cell and scheme,
+  guard on and (comparison columns) off: ``bench/fault_matrix_fast.py``.
 
-    .venv/bin/python -m bench.fault_matrix --out docs/reliability.md
+    .venv/bin/python -m bench.fault_matrix
     .venv/bin/python -m bench.fault_matrix --cells baseline,lat500 --schemes adaptive   # a few cells
+    .venv/bin/python -m bench.fault_matrix --fast-only --episodes 100 --workers 2       # fast time
 """
 
 from __future__ import annotations
@@ -73,6 +76,9 @@ CELLS: tuple[Cell, ...] = (
     Cell("worst", latency_ms=500, jitter_ms=800, loss=0.30, gps_noise_m=2.0, wind_m_s=5.0),
 )
 GPS_CORRELATION_S = 5.0
+# Sim seconds the flock may take to the last waypoint: at 1 s latency the guard slows it
+# to about 12 minutes (28 s on a clean link).
+FLOCK_TIMEOUT_S = 900.0
 SAMPLE_S = 0.05  # sim seconds between ground-truth separation samples
 
 
@@ -102,7 +108,7 @@ def cell_mission(cell: Cell, scheme: str, speedup: float) -> Mission:
                   "avoidance_range_m": 8.0, "max_speed_m_s": 5.0},
         failsafe={"stale_after_s": max(1.0, worst_age_s + 1.0), "lost_after_s": max(5.0, worst_age_s + 4.0),
                   "min_separation_m": 1.0},
-        phases={"flock": {"timeout_s": 240.0}, "takeoff": {"timeout_s": 40.0, "retries": 3},
+        phases={"flock": {"timeout_s": FLOCK_TIMEOUT_S}, "takeoff": {"timeout_s": 40.0, "retries": 3},
                 "mode": {"timeout_s": 8.0, "retries": 5}, "arm": {"timeout_s": 8.0, "retries": 5},
                 "preflight": {"timeout_s": 30.0}, "connect": {"timeout_s": 30.0}},
         log={"tlog": False, "trace": False, "summary": False},
@@ -144,7 +150,7 @@ async def fly_cell(cell: Cell, scheme: str, *, speedup: float = 4.0, seed: int =
     overrides: dict[str, Any] = {"faults": _faults(cell), "seed": seed,
                                  "wind_ned_m_s": [cell.wind_m_s, 0.0, 0.0]}  # fmt: skip
     t0 = time.monotonic()
-    report, sim, _ = await fly_against_sitl(mission, timeout_s=600.0, during=watch, sitl_overrides=overrides)
+    report, sim, _ = await fly_against_sitl(mission, timeout_s=1200.0, during=watch, sitl_overrides=overrides)
     return _outcome(cell, scheme, report, sim, closest[0], time.monotonic() - t0)
 
 
@@ -187,16 +193,58 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cells", default=",".join(c.name for c in CELLS), help="comma-separated cell names")
     p.add_argument("--schemes", default="adaptive,conventional")
     p.add_argument("--speedup", type=float, default=4.0, help="SITL speed-up (sim seconds per second)")
-    p.add_argument("--json", help="also write the rows here")
+    p.add_argument("--json", help="also write the rows here (SITL cells)")
+    p.add_argument("--doc", help="write the tables into this page's fault-matrix blocks")
+    p.add_argument("--fast", action="store_true", help="also run the fast-time cells")
+    p.add_argument("--fast-only", action="store_true", help="only the fast-time cells (no SITL)")
+    p.add_argument("--episodes", type=int, default=100, help="fast-time episodes per cell and scheme")
+    p.add_argument("--workers", type=int, default=2, help="fast-time worker processes (1 = in this process)")
+    p.add_argument("--no-guard-off", action="store_true", help="fast time: skip the guard-off comparison")
+    p.add_argument("--fast-json", help="also write the fast-time rows here")
+    p.add_argument("--fast-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="fast time: one more scenario setting, as swarmctl experiment --set")  # fmt: skip
     args = p.parse_args(argv)
     names = args.cells.split(",")
     unknown = set(names) - {c.name for c in CELLS}
     if unknown:
         print(f"fault_matrix: unknown cell(s) {sorted(unknown)}", file=sys.stderr)
         return 2
+    schemes = args.schemes.split(",")
+    if set(schemes) - {"adaptive", "conventional"}:
+        print(f"fault_matrix: unknown scheme(s) in {args.schemes!r}", file=sys.stderr)
+        return 2
+    if args.episodes < 1 or args.workers < 1:
+        print("fault_matrix: --episodes and --workers must be at least 1", file=sys.stderr)
+        return 2
     cells = [c for c in CELLS if c.name in names]
+    if not args.fast_only:
+        _sitl_main(cells, schemes, args)
+    if args.fast or args.fast_only:
+        _fast_main(cells, schemes, args)
+    return 0
+
+
+def _fast_main(cells: Sequence[Cell], schemes: Sequence[str], args: argparse.Namespace) -> None:
+    from bench.fault_matrix_fast import fast_table, progress_line, run_fast_cells
+
+    t0 = time.monotonic()
+    rows = run_fast_cells(cells, schemes, episodes=args.episodes, workers=args.workers,
+                          guard_off=not args.no_guard_off, overrides=args.fast_set,
+                          on_row=lambda r: print(progress_line(r), flush=True))  # fmt: skip
+    wall = time.monotonic() - t0
+    print()
+    print(fast_table(rows), end="")
+    print(f"\nfast time: {len(rows)} rows x {args.episodes} episodes in {wall:.0f} s wall, "
+          f"{args.workers} worker(s)")  # fmt: skip
+    if args.fast_json:
+        Path(args.fast_json).write_text(
+            json.dumps({"episodes": args.episodes, "wall_s": wall, "rows": [r.to_dict() for r in rows]},
+                       indent=1), encoding="utf-8")  # fmt: skip
+
+
+def _sitl_main(cells: Sequence[Cell], schemes: Sequence[str], args: argparse.Namespace) -> None:
     rows: list[SitlOutcome] = []
-    for cell, scheme in itertools.product(cells, args.schemes.split(",")):
+    for cell, scheme in itertools.product(cells, schemes):
         out = asyncio.run(fly_cell(cell, scheme, speedup=args.speedup))
         rows.append(out)
         print(f"{cell.name:9s} {scheme:12s} collisions {out.collisions}  "
@@ -206,7 +254,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(sitl_table(rows), end="")
     if args.json:
         Path(args.json).write_text(json.dumps([asdict(r) for r in rows], indent=1), encoding="utf-8")
-    return 0
+    if args.doc:
+        from bench.reliability_doc import write_block
+
+        write_block("sitl", sitl_table(rows), Path(args.doc))
 
 
 if __name__ == "__main__":

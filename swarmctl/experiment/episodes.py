@@ -30,6 +30,7 @@ they existed.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -55,6 +56,10 @@ BoolArray = NDArray[np.bool_]
 _FAR = 1.0e9  # padding for absent obstacle points: beyond every range, finite when squared
 _EPISODE_GAP = 1.0e7  # third-axis spacing that keeps episodes apart in the shared tree
 _PARK = 1.0e9  # the guard's parking spacing for drones that are not flying
+# The guard's view of the engine's models (docs/experiments.md, "The guard in the loop"):
+GUARD_NOISE_SIGMAS = 3.0  # position noise counted as this many sigma of its per-axis std
+GUARD_OUTLINE_SPACING = 0.25  # guard points along exact shapes, as a fraction of min separation
+_BRAKE_SHARE = 1.0 / math.sqrt(2.0)  # of max_decel the guard's barrier brakes with (swarmctl.guard)
 
 
 class _Candidates:
@@ -202,8 +207,22 @@ class _GuardStep:
     (latency + jitter, when commands cross the link) + one update + the multicopter's
     velocity time constant, unless ``guard.delay_s`` says otherwise.
 
+    Position noise counts as ``GUARD_NOISE_SIGMAS`` x its sigma (one sigma per axis
+    leaves a drone's 2-D error beyond it 61% of the time). With a wind the guard works
+    in ground velocities, as the drones fly them (command + wind, no wind rejection):
+    it is given command + wind and the drone command + wind's inverse back, so a brake
+    it commands is a brake over ground. With crashes against exact shapes
+    (``collide_with: shapes``) the guard keeps its distance from points along the
+    shapes' outlines, its minimum separation raised so that it covers the outline
+    between two points (``_guard_points``).
+
     A drone is guarded from the first update it is clear of every other by the
-    guard's margin (``_engage``); until then the guard sees it as a moving obstacle.
+    guard's margin and its closing speed towards each fits in its half of the gap
+    (``_engage``; at the first update the drones sit at their known starts, so only
+    the position error counts); until then the guard sees it as a moving obstacle.
+    In a scenario that starts its drone-drone crash checks later
+    (``drone_collisions_from_frame`` > 0, a grace period for the random starts to
+    spread out), every flying drone is guarded from that frame on, whatever its state.
 
     The guard is called on the whole original batch every update, finished episodes
     and drones that left parked far away as inactive, so its hysteresis state keeps
@@ -215,7 +234,13 @@ class _GuardStep:
     the plane's, bit for bit, and episodes never see each other's points).
     """
 
-    def __init__(self, spec: ExperimentSpec, shape: tuple[int, int, int], points: FloatArray | None) -> None:
+    def __init__(
+        self,
+        spec: ExperimentSpec,
+        shape: tuple[int, int, int],
+        points: FloatArray | None,
+        min_separation: float | None = None,
+    ) -> None:
         g = spec.guard
         dyn = spec.dynamics
         link = spec.link
@@ -226,19 +251,26 @@ class _GuardStep:
             if link.enabled and link.commands:
                 delay += (link.latency_ms + link.jitter_ms) / 1000.0
         self.params = GuardParams(
-            min_separation_m=g.min_separation_m
-            if g.min_separation_m is not None
-            else spec.procedure.collision_distance,
+            min_separation_m=min_separation if min_separation is not None else guard_separation(spec),
             max_decel_m_s2=g.max_decel_m_s2,
             delay_s=delay,
             max_speed_m_s=spec.flocking.max_speed + float(np.hypot(*dyn.wind)),
             hysteresis_m=g.hysteresis_m,
         )
-        self.sigma = spec.sensing.gps_noise_m if spec.sensing.enabled else 0.0
+        self.sigma = GUARD_NOISE_SIGMAS * spec.sensing.gps_noise_m if spec.sensing.enabled else 0.0
+        wind = np.zeros(shape[-1])
+        wind[:2] = dyn.wind
+        self.wind: FloatArray | None = wind if np.any(wind != 0.0) else None
         self.state = GuardState()
         b, n, _ = shape
         self.shape = shape
         self.engaged = np.zeros((b, n), dtype=bool)
+        # A scenario that gives the random starts time to spread out before it counts
+        # drone-drone crashes: from its first check on, every flying drone is guarded.
+        grace = spec.procedure.drone_collisions_from_frame
+        self.take_all_from = grace if grace > 0 else None
+        self.frame = 0  # set by the episode loop before each call
+        self.calls = 0
         # Parking places for drones not flying: far from everything and from each other.
         self.park = np.zeros(shape)
         self.park[..., 1] = _PARK * (1.0 + np.arange(b * n, dtype=np.float64).reshape(b, n))
@@ -276,10 +308,17 @@ class _GuardStep:
         vel = np.zeros(self.shape)
         vel[live] = np.where(where, obs.velocity, 0.0)
         cmd = np.zeros(self.shape)
-        cmd[live] = command
+        # Over ground: the drone flies command + wind.
+        cmd[live] = command if self.wind is None else np.where(where, command + self.wind, 0.0)
         uncertainty = np.zeros((b, n))
         uncertainty[live] = np.where(active, unc, 0.0)
-        self._engage(live, predicted, speed, unc, active)
+        if self.calls == 0 and self.frame == 1:
+            # The first update: every drone sits at its start, known to the controller, and
+            # no command has reached it yet; only its position error is uncertain.
+            self._engage(live, predicted, obs.velocity, speed, np.full_like(unc, self.sigma), active)
+        else:
+            self._engage(live, predicted, obs.velocity, speed, unc, active)
+        self.calls += 1
         act = np.zeros((b, n), dtype=bool)
         act[live] = active & self.engaged[live]
         if self.lift is not None:
@@ -296,34 +335,88 @@ class _GuardStep:
             active=act,
             state=self.state,
         )
+        changed = np.asarray(result.intervened, dtype=bool)[live] & active
         out: FloatArray = np.where(where, result.velocity[live][..., :d], 0.0)
-        count: NDArray[np.int64] = (np.asarray(result.intervened, dtype=bool)[live] & active).sum(axis=1)
+        if self.wind is not None:
+            # Back to the air mass; an unchanged command is the law's, bit for bit.
+            out = np.where(changed[..., None], out - self.wind, np.where(where, command, 0.0))
+        count: NDArray[np.int64] = changed.sum(axis=1)
         return out, count
 
     def _engage(
-        self, live: NDArray[np.intp], predicted: FloatArray, speed: FloatArray, unc: FloatArray,
+        self,
+        live: NDArray[np.intp],
+        predicted: FloatArray,
+        velocity: FloatArray,
+        speed: FloatArray,
+        unc: FloatArray,
         active: BoolArray,
     ) -> None:
         """Engage, for good, every flying drone whose state is safe for the guard.
 
-        Safe (the guard's premise): towards every other drone, its stopping distance
-        (speed x delay + speed^2 / 2a) fits in its half of the gap left after the
-        minimum separation and both uncertainties. The guard holds any pair inside
-        its margin, so a drone that starts that close to another flies the law's
-        commands, a moving obstacle to the guarded ones, until it is clear.
+        Safe (the guard's premise, edge by edge): towards every other drone it is
+        outside the margin (the gap left after the minimum separation and both
+        uncertainties is not negative), and its stopping distance along the line to
+        it (closing speed x delay + closing speed x speed / 2a, a the share of
+        max_decel the guard's barrier brakes with) fits in its half of that gap. The
+        guard holds any pair inside its margin, so a drone that starts that close to
+        another flies the law's commands, a moving obstacle to the guarded ones,
+        until it is clear. (Counting the whole speed rather than the closing speed
+        leaves a drone that flies alongside others unguarded for good.)
         """
         waiting = active & ~self.engaged[live]
         if not waiting.any():
             return
+        if self.take_all_from is not None and self.frame >= self.take_all_from:
+            self.engaged[live] |= waiting
+            return
         p = self.params
         n = predicted.shape[-2]
-        diff = predicted[..., :, None, :2] - predicted[..., None, :, :2]
+        diff = predicted[..., None, :, :2] - predicted[..., :, None, :2]  # [i, j]: j - i
         dist = np.sqrt(np.einsum("...ijd,...ijd->...ij", diff, diff))
+        unit = diff / np.maximum(dist, 1e-12)[..., None]
+        closing = np.maximum(np.einsum("...ijd,...id->...ij", unit, velocity[..., :2]), 0.0)
         gap = dist - unc[..., :, None] - unc[..., None, :] - p.min_separation_m
-        stop = speed * p.delay_s + speed * speed / (2.0 * p.max_decel_m_s2)
+        brake = _BRAKE_SHARE * p.max_decel_m_s2
+        stop = closing * p.delay_s + closing * speed[..., :, None] / (2.0 * brake)
         pair = active[..., :, None] & active[..., None, :] & ~np.eye(n, dtype=bool)
-        clear = ~(pair & (gap < 2.0 * stop[..., :, None])).any(axis=-1)
+        clear = ~(pair & ((gap < 0.0) | (gap < 2.0 * stop))).any(axis=-1)
         self.engaged[live] |= waiting & clear
+
+
+def guard_separation(spec: ExperimentSpec) -> float:
+    """The guard's ``min_separation_m`` as the file says it (default: the collision distance)."""
+    g = spec.guard
+    return g.min_separation_m if g.min_separation_m is not None else spec.procedure.collision_distance
+
+
+def _guard_points(field: ObstacleField, separation: float) -> tuple[FloatArray, float]:
+    """The points the guard keeps its distance from, and the separation to ask of it.
+
+    Crashes against the sampled points (``collide_with: points``): those points and
+    ``separation``, as they are. Against the exact shapes: point obstacles as they
+    are, polygon edges and circles sampled at most s = ``GUARD_OUTLINE_SPACING`` x
+    ``separation`` apart, corners included, and the separation raised to
+    sqrt(D^2 + (s/2)^2), plus a circle's sagitta: a drone that far from both ends of
+    a piece of outline is at least D from all of it. (The shapes' avoidance points,
+    36 per paper diamond about 1 m apart and without its right corner, leave up to
+    0.2 m.) The raise depends on s and the circles' radii only, not on the layout,
+    so the episodes of one scenario get the same guard whatever their batch.
+    """
+    if field.collide_with == "points":
+        return field.points, separation
+    s = GUARD_OUTLINE_SPACING * separation
+    pts: list[FloatArray] = [field.solid_points]
+    sag = 0.0
+    for a, b in field.segments:
+        k = max(1, math.ceil(float(np.linalg.norm(b - a)) / s))
+        pts.append(a + (np.arange(k, dtype=np.float64) / k)[:, None] * (b - a))
+    for x, y, r in field.circles:
+        k = max(8, math.ceil(2.0 * math.pi * r / s))  # chords at most s
+        ang = 2.0 * math.pi * np.arange(k, dtype=np.float64) / k
+        pts.append(np.column_stack([x + r * np.cos(ang), y + r * np.sin(ang)]))
+        sag = max(sag, r * (1.0 - math.cos(math.pi / k)))
+    return np.concatenate(pts), math.sqrt(separation**2 + (s / 2.0) ** 2) + sag
 
 
 def run_episodes(
@@ -383,11 +476,14 @@ def run_episodes(
             command_link = CommandLink(spec.link, dt, gens, state.position.shape)
         if spec.guard.enabled:
             all_points = None
-            if has_obstacles:
-                all_points = np.full((b, k_max, 2), _FAR)
-                for i, f in enumerate(fields):
-                    all_points[i, : f.points.shape[0]] = f.points
-            guard_step = _GuardStep(spec, (b, n, position.shape[-1]), all_points)
+            separation = guard_separation(spec)
+            if has_obstacles and spec.guard.obstacles:
+                seen = [_guard_points(f, separation) for f in fields]
+                all_points = np.full((b, max(p.shape[0] for p, _ in seen), 2), _FAR)
+                for i, (p, _) in enumerate(seen):
+                    all_points[i, : p.shape[0]] = p
+                separation = max(sep for _, sep in seen)
+            guard_step = _GuardStep(spec, (b, n, position.shape[-1]), all_points, separation)
     guard_from = spec.guard.from_frame
 
     recorder: _TraceRecorder | None = None
@@ -448,6 +544,7 @@ def run_episodes(
                 command = out.velocity
                 if guard_step is not None and frame >= guard_from:
                     predicted = _GuardStep.predict(obs)
+                    guard_step.frame = frame
                     command, count = guard_step(live, obs, predicted, command, active)
                     interventions[live] += count
                 if command_link is not None:
