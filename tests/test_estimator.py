@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -55,8 +57,8 @@ def test_commands_not_yet_arrived_do_not_count() -> None:
     cmds = [np.zeros((1, 3))] * 70 + [np.array([[5.0, 0.0, 0.0]])] * 10  # the last 0.5 s: 5 m/s
     h = _history(cmds)
     now = 79 * 0.05
-    args = {"clock_error_s": np.zeros(1), "position_error_m": 0.0, "max_accel_m_s2": A, "history": h,
-            "now_s": now}  # fmt: skip
+    args: dict[str, Any] = {"clock_error_s": np.zeros(1), "position_error_m": 0.0, "max_accel_m_s2": A,
+                            "history": h, "now_s": now}  # fmt: skip
     slow = predict(np.zeros((1, 3)), vel, np.array([0.5]), np.array([0.8]), fastest_way_out_s=np.array([0.6]),
                    **args)  # fmt: skip
     assert slow.uncertainty_m[0] == pytest.approx(0.0)
