@@ -282,18 +282,16 @@ class ControlLoop:
             self._guard(est, vel, command, active, have)
 
         idx = np.flatnonzero(streaming)
+        delivered = np.zeros(n, dtype=bool)
         if idx.size:
             sent = self.network.send_velocities_ned(
                 [self.vehicles[i].state.system_id for i in idx], command[idx].tolist()
             )
-            delivered = np.zeros(n, dtype=bool)
             for i, ok in zip(idx.tolist(), sent, strict=True):
                 if ok:
                     self.vehicles[i].setpoints_sent += 1
                     delivered[i] = True
-            self.sent_history.record(now, command, delivered)
-        else:
-            self.sent_history.record(now, command, np.zeros(n, dtype=bool))
+        self.sent_history.record(now, command, delivered)
 
         if self.flocking and active.any():
             self._progress(pos, active)
@@ -359,8 +357,7 @@ class ControlLoop:
         when certain).
         """
         fs = self.mission.failsafe
-        sigma = np.array([fv.state.gps_h_acc_m or 0.0 for fv in self.vehicles])
-        return est.uncertainty_m + np.maximum(sigmas * sigma - fs.position_error_m, 0.0)
+        return est.uncertainty_m + np.maximum(sigmas * est.gnss_sigma_m - fs.position_error_m, 0.0)
 
     def _separation(self, pos: FloatArray, uncertainty_m: FloatArray, active: NDArray[np.bool_]) -> None:
         """A conflict is reported only when certain: closer than the limit even at the far
@@ -400,6 +397,7 @@ class ControlLoop:
         down = np.full(n, self.period_s + fs.response_s)  # the setpoint's way to the vehicle
         clock_err = np.zeros(n)
         fastest = np.zeros(n)  # the fastest way out: half the smallest round trip
+        sigma = np.zeros(n)  # the GNSS error each reports (GPS_RAW_INT.h_acc)
         for i, fv in enumerate(self.vehicles):
             s = fv.state
             if have[i]:
@@ -412,9 +410,10 @@ class ControlLoop:
             # None: no TIMESYNC answers, ages from arrival (they miss the link's minimum latency)
             err = s.timesync.uncertainty_s
             clock_err[i] = 0.0 if err is None else min(err, fs.stale_after_s)
+            sigma[i] = s.gps_h_acc_m or 0.0
         return predict(pos, vel, age, down, clock_error_s=clock_err, position_error_m=fs.position_error_m,
                        max_accel_m_s2=fs.max_decel_m_s2, history=self.sent_history, now_s=now,
-                       fastest_way_out_s=fastest)  # fmt: skip
+                       fastest_way_out_s=fastest, gnss_sigma_m=sigma)  # fmt: skip
 
     def _guard(
         self, est: Estimate, vel: FloatArray, command: FloatArray, active: NDArray[np.bool_],

@@ -53,6 +53,7 @@ class Estimate:
     now_ned_m: FloatArray  # (N, 3) predicted to now
     effect_ned_m: FloatArray  # (N, 3) predicted to when the setpoint acts
     uncertainty_m: FloatArray  # (N,) position error of now_ned_m
+    gnss_sigma_m: FloatArray  # (N,) the GNSS error each vehicle reports (1 sigma; 0: none reported)
 
 
 class CommandHistory:
@@ -85,11 +86,8 @@ class CommandHistory:
         Unknown: a vehicle not sent a command at every recorded tick of its window, or a
         window reaching back before the history starts.
         """
-        n = velocity_ned_m_s.shape[0]
-        if self.count < self.size:
-            oldest = float(self.time_s[: self.count].min()) if self.count else math.inf
-        else:
-            oldest = float(self.time_s.min())
+        # Unused slots hold -inf: the oldest command kept is the smallest finite time.
+        oldest = float(np.min(self.time_s, where=np.isfinite(self.time_s), initial=math.inf))
         # Only the rows some vehicle's window reaches (a second or two of a longer history).
         rows = np.flatnonzero((self.time_s >= since_s.min()) & (self.time_s <= until_s.max()))
         t = self.time_s[rows, None]  # (R, 1)
@@ -99,8 +97,7 @@ class CommandHistory:
         norm = np.where(inside, norm, 0.0)
         out: FloatArray = norm.max(axis=0, initial=0.0)  # NaN propagates: a gap in the window is unknown
         # The command in force when the window opened was sent before it: it needs one more.
-        out = np.where(np.isnan(out) | (since_s <= oldest), np.inf, out)
-        return out if out.shape == (n,) else np.full(n, np.inf)
+        return np.where(np.isnan(out) | (since_s <= oldest), np.inf, out)
 
 
 def predict(
@@ -115,6 +112,7 @@ def predict(
     history: CommandHistory | None = None,
     now_s: float = 0.0,
     fastest_way_out_s: FloatArray | None = None,
+    gnss_sigma_m: FloatArray | None = None,
     reach_back_s: float = 0.5,
 ) -> Estimate:
     """Constant-velocity prediction with its uncertainty (module docstring).
@@ -124,7 +122,8 @@ def predict(
     commands sent, on the clock of ``now_s``) the deviation is bounded by them too,
     over the commands sent from ``delay_s + reach_back_s`` before the sample on (the one
     in force at the sample, even after a few lost ones) to ``fastest_way_out_s`` (N,)
-    before now (the smallest one-way latency; default 0).
+    before now (the smallest one-way latency; default 0). ``gnss_sigma_m`` (N,), the
+    GNSS error each vehicle reports, is passed through for the callers that count it.
     """
     age = np.asarray(age_s, dtype=np.float64)
     down = np.asarray(delay_s, dtype=np.float64)
@@ -138,8 +137,9 @@ def predict(
         # Those sent within the fastest way out of now have not reached the vehicle yet.
         until = now_s - (np.zeros_like(age) if fastest_way_out_s is None else fastest_way_out_s)
         diff = history.max_difference_m_s(since, until, velocity_ned_m_s)
-        bound = np.where(age > 0.0, age * np.where(np.isfinite(diff), diff, 0.0), 0.0)
-        bound = np.where(np.isfinite(diff) | (age <= 0.0), bound, np.inf)
+        with np.errstate(invalid="ignore"):  # 0 x inf: a fresh sample has no deviation
+            bound = np.where(age > 0.0, age * diff, 0.0)
         deviation = np.minimum(deviation, bound)
     unc = position_error_m + speed * clock_error_s + deviation
-    return Estimate(age, down, now_ned, effect, unc)
+    sigma = np.zeros_like(age) if gnss_sigma_m is None else np.asarray(gnss_sigma_m, dtype=np.float64)
+    return Estimate(age, down, now_ned, effect, unc, sigma)
