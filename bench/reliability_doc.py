@@ -15,6 +15,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from swarmctl.telemetry.atomic import write_atomic
+
 __all__ = ["DOC", "replace_block"]
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "reliability.md"
@@ -30,11 +32,9 @@ def replace_block(text: str, name: str, body: str) -> str:
 
 
 def write_block(name: str, body: str, doc: Path = DOC) -> None:
-    """Replace one block of ``doc`` in place (written whole, then renamed)."""
+    """Replace one block of ``doc`` in place, atomically."""
     text = replace_block(doc.read_text(encoding="utf-8"), name, body)
-    tmp = doc.with_suffix(".md.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(doc)
+    write_atomic(doc, text.encode("utf-8"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
