@@ -57,7 +57,8 @@ class Estimate:
 
 
 class CommandHistory:
-    """The velocity setpoints sent over the last ``horizon_s``: (time, (N, 3) NED m/s, NaN = not sent)."""
+    """The velocity setpoints sent over the last ``horizon_s``: times (non-decreasing) and
+    NED m/s commands per vehicle, NaN where a vehicle was not sent one."""
 
     def __init__(self, n: int, period_s: float, horizon_s: float) -> None:
         if not (math.isfinite(period_s) and period_s > 0.0):
@@ -65,18 +66,40 @@ class CommandHistory:
         if not (math.isfinite(horizon_s) and horizon_s >= 0.0):
             raise ParamsError(f"CommandHistory.horizon_s must be finite and >= 0, got {horizon_s!r}")
         self.size = math.ceil(horizon_s / period_s) + 2
-        self.time_s = np.full(self.size, -np.inf)
-        self.commands_ned_m_s = np.full((self.size, n, 3), np.nan)
+        # A ring written twice over (slot k and k + size), so that the last ``size`` records
+        # are one contiguous, time-ordered slice: [next, next + size). One (2 size, N) array
+        # per NED axis, so the differences below run on contiguous rows.
+        self._time_s = np.full(2 * self.size, -np.inf)
+        self._axes = np.full((3, 2 * self.size, n), np.nan)
         self._next = 0
         self.count = 0
 
+    @property
+    def time_s(self) -> FloatArray:
+        """(size,) the times of the records kept, oldest first; -inf for slots never written."""
+        return self._time_s[self._next:self._next + self.size]
+
+    @property
+    def commands_ned_m_s(self) -> FloatArray:
+        """(size, N, 3) the commands of the records kept, oldest first (a copy)."""
+        return np.ascontiguousarray(np.moveaxis(self._axes[:, self._next:self._next + self.size], 0, -1))
+
     def record(self, time_s: float, commands_ned_m_s: FloatArray, sent: BoolArray) -> None:
-        """What was sent at ``time_s``: ``commands_ned_m_s`` (N, 3) for the vehicles where ``sent``."""
-        k = self._next
-        self.time_s[k] = time_s
-        self.commands_ned_m_s[k] = np.where(sent[:, None], commands_ned_m_s, np.nan)
-        self._next = (k + 1) % self.size
-        self.count = min(self.count + 1, self.size)
+        """What was sent at ``time_s``: ``commands_ned_m_s`` (N, 3) for the vehicles where ``sent``.
+
+        Raises ValueError if ``time_s`` is before the last one recorded (one clock, forwards)."""
+        k, size = self._next, self.size
+        last = self._time_s[k + size - 1]
+        if time_s < last:
+            raise ValueError(f"CommandHistory.record: time {time_s!r} s is before the last one, "
+                             f"{float(last)!r} s")
+        self._time_s[k] = self._time_s[k + size] = time_s
+        for axis in range(3):
+            row = np.where(sent, commands_ned_m_s[:, axis], np.nan)
+            self._axes[axis, k] = row
+            self._axes[axis, k + size] = row
+        self._next = (k + 1) % size
+        self.count = min(self.count + 1, size)
 
     def max_difference_m_s(
         self, since_s: FloatArray, until_s: FloatArray, velocity_ned_m_s: FloatArray
@@ -86,16 +109,24 @@ class CommandHistory:
         Unknown: a vehicle not sent a command at every recorded tick of its window, or a
         window reaching back before the history starts.
         """
-        # Unused slots hold -inf: the oldest command kept is the smallest finite time.
-        oldest = float(np.min(self.time_s, where=np.isfinite(self.time_s), initial=math.inf))
+        k = self._next
+        times = self._time_s[k:k + self.size]  # oldest first
+        # The oldest command kept (unused slots hold -inf and come first).
+        oldest = float(times[self.size - self.count]) if self.count else math.inf
         # Only the rows some vehicle's window reaches (a second or two of a longer history).
-        rows = np.flatnonzero((self.time_s >= since_s.min()) & (self.time_s <= until_s.max()))
-        t = self.time_s[rows, None]  # (R, 1)
-        inside = (t >= since_s[None, :]) & (t <= until_s[None, :])  # (R, N)
-        diff = self.commands_ned_m_s[rows] - velocity_ned_m_s[None, :, :]
-        norm = np.sqrt(np.einsum("hnd,hnd->hn", diff, diff))  # NaN where not sent
-        norm = np.where(inside, norm, 0.0)
-        out: FloatArray = norm.max(axis=0, initial=0.0)  # NaN propagates: a gap in the window is unknown
+        lo = int(np.searchsorted(times, since_s.min(), side="left"))
+        hi = int(np.searchsorted(times, until_s.max(), side="right"))
+        t = times[lo:hi, None]  # (R, 1)
+        inside = (t >= since_s) & (t <= until_s)  # (R, N)
+        dn = self._axes[0, k + lo:k + hi] - velocity_ned_m_s[:, 0]
+        de = self._axes[1, k + lo:k + hi] - velocity_ned_m_s[:, 1]
+        dd = self._axes[2, k + lo:k + hi] - velocity_ned_m_s[:, 2]
+        square = dn * dn
+        square += de * de
+        square += dd * dd  # NaN where not sent
+        # NaN propagates through the max: a gap in the window is unknown. sqrt is monotonic,
+        # so the root of the largest square is the largest norm.
+        out: FloatArray = np.sqrt(np.where(inside, square, 0.0).max(axis=0, initial=0.0))
         # The command in force when the window opened was sent before it: it needs one more.
         return np.where(np.isnan(out) | (since_s <= oldest), np.inf, out)
 

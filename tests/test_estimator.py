@@ -89,3 +89,26 @@ def test_history_parameters_are_checked() -> None:
         CommandHistory(2, 0.0, 1.0)
     with pytest.raises(ParamsError, match="horizon_s"):
         CommandHistory(2, 0.05, float("nan"))
+
+
+def test_history_keeps_the_last_records_in_time_order_across_the_ring() -> None:
+    h = CommandHistory(2, 0.05, horizon_s=0.2)  # 6 slots
+    for k in range(15):
+        h.record(k * 0.05, np.full((2, 3), float(k)), np.array([True, k != 12]))
+    assert h.time_s == pytest.approx(np.arange(9, 15) * 0.05)
+    assert h.commands_ned_m_s[:, 0, 0] == pytest.approx(np.arange(9, 15))
+    assert np.isnan(h.commands_ned_m_s[3, 1]).all()  # not sent at k = 12
+    v = np.zeros((2, 3))
+    # vehicle 0: rows 10-13 (a command of 13 in every axis); vehicle 1's window holds the gap
+    diff = h.max_difference_m_s(np.array([0.5, 0.5]), np.array([0.65, 0.65]), v)
+    assert diff[0] == pytest.approx(13.0 * np.sqrt(3.0))
+    assert diff[1] == np.inf
+    # a window reaching back before the oldest record kept is unknown
+    assert h.max_difference_m_s(np.array([0.4, 0.6]), np.array([0.7, 0.7]), v)[0] == np.inf
+
+
+def test_history_refuses_a_clock_that_runs_backwards() -> None:
+    h = CommandHistory(1, 0.05, horizon_s=1.0)
+    h.record(1.0, np.zeros((1, 3)), np.array([True]))
+    with pytest.raises(ValueError, match="before the last one"):
+        h.record(0.9, np.zeros((1, 3)), np.array([True]))
