@@ -20,6 +20,9 @@ import argparse
 import functools
 import json
 import math
+import statistics
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +53,7 @@ def flock(n: int, rng: np.random.Generator, batch: int | None = None) -> dict[st
 
 
 PERIOD_S = 0.05    # the controller's default 20 Hz
+CYCLE = 20         # ticks the flock flies on before the bench starts it over (1 s at 20 Hz)
 
 
 def history(case: dict[str, np.ndarray], seconds: float = 4.0) -> CommandHistory:
@@ -84,9 +88,38 @@ def tick(case: dict[str, np.ndarray], params: GuardParams, state: GuardState | N
                  obstacles=case["obstacles"], state=state)
 
 
+class Flying:
+    """A case whose flock flies on at its velocities between ticks, started over every CYCLE ticks.
+
+    The guard's neighbour list (GuardState) is rebuilt when a vehicle has moved too far
+    since it was built, so a flock that stood still would only ever time the reuse.
+    """
+
+    def __init__(self, case: dict[str, np.ndarray]) -> None:
+        self.case = dict(case)
+        self.start = case["pos"].copy()
+        self.k = 0
+
+    def advance(self) -> dict[str, np.ndarray]:
+        self.case["pos"] = self.start + self.case["vel"] * (PERIOD_S * (self.k % CYCLE))
+        self.k += 1
+        return self.case
+
+
+def per_tick_ms(fn: Callable[[], object], ticks: int) -> list[float]:
+    """Each call timed on its own (the p50 of these is the median tick)."""
+    out = []
+    for _ in range(ticks):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=9)
+    ap.add_argument("--ticks", type=int, default=400, help="ticks timed one by one for the p50")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     rng = np.random.default_rng(0)
@@ -100,20 +133,26 @@ def main() -> None:
     for name, case, params in cases:
         state = GuardState(period_s=PERIOD_S)  # as the controller: it knows the pipeline
         sent = history(case) if case["pos"].ndim == 2 else None
+        fly = Flying(case)
         for _ in range(state._window(params.delay_s)):  # fill the pipeline first
-            tick(case, params, state, sent)
-        sec = median_s(functools.partial(tick, case, params, state, sent), args.repeat)
+            tick(fly.advance(), params, state, sent)
+        step = functools.partial(lambda f, p, st, h: tick(f.advance(), p, st, h), fly, params, state, sent)
+        sec = median_s(step, args.repeat)
+        ticks = per_tick_ms(step, args.ticks)
         once = tick(case, params, None, sent)
-        rows.append({"case": name, "ms": sec * 1e3, "changed": float(once.intervened.mean()),
+        rows.append({"case": name, "ms": sec * 1e3, "p50_ms": statistics.median(ticks),
+                     "p90_ms": float(np.percentile(ticks, 90)), "changed": float(once.intervened.mean()),
                      "limit_m_s": float(np.median(once.speed_limit_m_s))})
 
-    print(f"{'case':<20} {'median ms/tick':>15} {'changed':>8} {'median limit m/s':>17}")
+    print(f"{'case':<20} {'mean ms/tick':>13} {'p50 ms':>7} {'p90 ms':>7} {'changed':>8} "
+          f"{'median limit m/s':>17}")
     for r in rows:
-        print(f"{r['case']:<20} {r['ms']:>15.3f} {r['changed']:>8.0%} {r['limit_m_s']:>17.2f}")
+        print(f"{r['case']:<20} {r['ms']:>13.3f} {r['p50_ms']:>7.3f} {r['p90_ms']:>7.3f} "
+              f"{r['changed']:>8.0%} {r['limit_m_s']:>17.2f}")
     for r in rows:
         if str(r["case"]).startswith("N=250"):
-            ok = float(r["ms"]) < TARGET_MS  # type: ignore[arg-type]
-            print(f"target: < {TARGET_MS:g} ms at {r['case']}: {'met' if ok else 'NOT met'}")
+            ok = float(r["p50_ms"]) < TARGET_MS  # type: ignore[arg-type]
+            print(f"target: p50 < {TARGET_MS:g} ms at {r['case']}: {'met' if ok else 'NOT met'}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=2))

@@ -62,8 +62,10 @@ Each vehicle's edges are searched within its own radius, beyond which no limit c
 bind its command or velocity and no gap is its nearest: one search per call keeps the
 pairs within what the largest speed cap could need (the dense distance array, with the
 obstacle points as more columns, for up to ``DENSE_MAX_N`` vehicles and for batches; one
-cKDTree query per episode above), and the nearest distances it finds size each radius.
-Far from everything the law's command comes back bit for bit.
+cKDTree query per episode above, or, with a GuardState, a Verlet neighbour list built
+``VERLET_SKIN`` wider and reused until a vehicle has moved far enough to matter: the same
+pairs, bit for bit, without a tree most ticks), and the nearest distances it finds size
+each radius. Far from everything the law's command comes back bit for bit.
 
 The guarantee holds for the model the tests fly: positions within ``uncertainty_m`` of
 the given ones, velocities as given, a velocity loop that accelerates and brakes with
@@ -81,7 +83,7 @@ import functools
 import itertools
 import math
 from dataclasses import dataclass
-from typing import overload
+from typing import cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -101,6 +103,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
+Vec = tuple[FloatArray, ...]  # vectors (or points) one coordinate at a time: D arrays of one shape
 
 # Up to this many vehicles per episode (and for every batch) pairs come from the dense
 # distance array; above it, from a cKDTree per episode (bench/bench_guard.py).
@@ -129,6 +132,9 @@ _BLOCK = 16_384
 _MEET_ROWS = 64
 # A bound no command reaches (padding in the projection).
 _FAR_M_S = 1e12
+# A Verlet neighbour list (GuardState) is built this much wider than the search needs,
+# and reused until a point has moved half the difference (bench/bench_guard.py).
+VERLET_SKIN = 0.2
 # Relative slack on the relevance radius, so float rounding at the boundary never drops
 # an edge that could bind.
 _RADIUS_SLACK = 1.0 + 1e-9
@@ -203,6 +209,7 @@ class GuardState:
         self._count: NDArray[np.int64] = np.zeros(0, np.int64)
         self._lead: tuple[int, ...] = ()
         self._sent: list[FloatArray] = []  # flat (B * N, D) commands, oldest first
+        self._neighbours: dict[int, dict[str, object]] = {}  # per episode: a Verlet list (_pairs_within)
 
     @property
     def interventions(self) -> NDArray[np.int64]:
@@ -313,8 +320,6 @@ def _edge_limit(gap: FloatArray, v0: FloatArray, s_past: FloatArray, speed: Floa
     brake = (2.0 * a) * np.maximum(gap - s * tau, 0.0) / m
     return np.minimum(steady, brake)
 
-
-Vec = tuple[FloatArray, ...]  # vectors (or points) one coordinate at a time: D arrays of one shape
 
 
 def _cols(x: FloatArray) -> Vec:
@@ -455,6 +460,36 @@ def _empty_edges(d: int) -> _Edges:
     return _Edges(none, none, none, tuple(np.zeros(0) for _ in range(d)), np.zeros(0))
 
 
+def _pairs_within(pts: FloatArray, radius: float, cache: dict[str, object] | None
+                  ) -> tuple[cKDTree | None, IntArray, IntArray]:
+    """Every pair (p < q) of ``pts`` closer than ``radius``, and possibly some further apart.
+
+    Without a ``cache``: one query of a fresh cKDTree (returned). With one (a Verlet
+    neighbour list kept across ticks), the pairs come from a list built ``VERLET_SKIN``
+    wider, reused for as long as no point has moved so far since that a pair now within
+    ``radius`` could have been outside the list's radius then (``radius + 2 x the largest
+    move <= the list's radius``), and no tree is returned for a reused list. Callers
+    filter by distance, so the extra pairs change nothing.
+    """
+    if cache is not None and math.isfinite(radius) and "pts" in cache:
+        built = cast(FloatArray, cache["pts"])
+        built_radius = cast(float, cache["radius"])
+        if built.shape == pts.shape and built_radius <= radius * (1.0 + 2.0 * VERLET_SKIN):
+            move = pts - built
+            moved = math.sqrt(float(np.max(np.einsum("nd,nd->n", move, move), initial=0.0)))
+            if radius + 2.0 * moved <= built_radius:
+                return None, cast(IntArray, cache["p"]), cast(IntArray, cache["q"])
+    wide = radius * (1.0 + VERLET_SKIN) if cache is not None and math.isfinite(radius) else radius
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)  # quicker to build
+    p, q = tree.query_pairs(wide, output_type="ndarray").T.copy()
+    if cache is not None:
+        if math.isfinite(wide):
+            cache.update(pts=pts.copy(), radius=wide, p=p, q=q, builds=cast(int, cache.get("builds", 0)) + 1)
+        else:
+            cache.clear()
+    return tree, p, q
+
+
 class _Search:
     """The neighbourhoods of one call: first each vehicle's nearest distances, then its edges.
 
@@ -469,7 +504,8 @@ class _Search:
     """
 
     def __init__(self, points: FloatArray, X: Vec, b: int, n: int, active: BoolArray, obstacles: Vec,
-                 rows: IntArray, k_all: int, reach: FloatArray, reach_o: FloatArray, du: float) -> None:
+                 rows: IntArray, k_all: int, reach: FloatArray, reach_o: FloatArray, du: float,
+                 neighbours: dict[int, dict[str, object]] | None = None) -> None:
         self.X, self.b, self.n, self.active, self.obstacles, self.rows = X, b, n, active, obstacles, rows
         self.width = n + k_all  # edge keys: source * width + object
         self.nearest_vehicle = np.full(b * n, np.inf)
@@ -479,7 +515,7 @@ class _Search:
         self._dense = n <= DENSE_MAX_N or (b > 1 and b * n * n <= DENSE_MAX_BATCH_PAIRS)
         # With the dense vehicle pairs, obstacle points are columns of the same array.
         self._fused = self._dense and b * n * k <= DENSE_MAX_OBSTACLE_PAIRS
-        self._episodes: list[tuple[IntArray, IntArray, FloatArray, IntArray, cKDTree]] = []
+        self._episodes: list[tuple[IntArray, IntArray, FloatArray, IntArray, cKDTree | None]] = []
         if not self.sources.size:
             return
         if self._fused or (self._dense and n >= 2):
@@ -501,11 +537,11 @@ class _Search:
                 if not act.any():
                     continue
                 pts = points[base:base + n]
-                tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)  # quicker to build
                 lim = float(np.max(reach[base:base + n] if act.all() else reach[base:base + n][act]))
-                pairs = tree.query_pairs(lim * _RADIUS_SLACK + 1e-9 if math.isfinite(lim) else math.inf,
-                                         output_type="ndarray")
-                p, q = pairs.T.copy() if not base else pairs.T + base
+                radius = lim * _RADIUS_SLACK + 1e-9 if math.isfinite(lim) else math.inf
+                kept = None if neighbours is None else neighbours.setdefault(e, {})
+                tree, pl, ql = _pairs_within(pts, radius, kept)
+                p, q = (pl, ql) if not base else (pl + base, ql + base)
                 gap = tuple(x[q] - x[p] for x in X)
                 dist = np.sqrt(_dot(gap, gap))
                 np.minimum.at(near, p, dist)
@@ -513,6 +549,8 @@ class _Search:
                 # A vehicle without a neighbour well within the pairs' radius may need a wider one.
                 far = (act & ~(near[base:base + n] + du <= lim)).nonzero()[0]
                 if far.size:
+                    if tree is None:  # the pairs came from an earlier tick's list: a tree of now
+                        tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
                     near[base + far] = tree.query(pts[far], k=2)[0][:, 1]
                 self._episodes.append((p, q, dist, base + far, tree))
         self._obs_dense = self.sources.size * k <= DENSE_MAX_OBSTACLE_PAIRS
@@ -565,6 +603,7 @@ class _Search:
             r = radius if everyone and not far.size else np.where(self.active, radius, -1.0)
             if far.size:
                 r[far] = -1.0  # their edges come from a search of their own
+                assert tree is not None  # a tree of now whenever some vehicle is far
                 for i in far:
                     near = np.asarray(tree.query_ball_point(np.array([x[i] for x in X]), float(radius[i])),
                                       np.intp) + (i - i % n)
@@ -688,7 +727,8 @@ def guard(
         Pf, _cols(Pf), _cols(vel.reshape(flat_n, d)), _cols(cmd.reshape(flat_n, d)),
         Uf, b, n, Af, _cols(obs), rows, k_all, params,
         state._engaged if state is not None else None, capped_old,
-        state._pipeline(params.delay_s) if state is not None else None)
+        state._pipeline(params.delay_s) if state is not None else None,
+        state._neighbours if state is not None else None)
 
     sent = np.empty((flat_n, d))  # (B * N, D)
     for k, x in enumerate(out):
@@ -730,6 +770,7 @@ def _guard_flat(
     Pf: FloatArray, X: Vec, V: Vec, C: Vec, Uf: FloatArray, b: int, n: int, Af: BoolArray, obs: Vec,
     rows: IntArray, k_all: int, params: GuardParams, engaged_old: NDArray[np.int64] | None,
     capped_old: BoolArray, pipeline: FloatArray | None,
+    neighbours: dict[int, dict[str, object]] | None = None,
 ) -> tuple[Vec, BoolArray, FloatArray, NDArray[np.int64], BoolArray]:
     tau = params.delay_s
     a_max = params.max_decel_m_s2
@@ -771,7 +812,7 @@ def _guard_flat(
 
     need_max = need(vmax)
     search = _Search(Pf, X, b, n, Af, obs, rows, k_all, vehicle_reach(need_max), sep + Uf + need_max,
-                     u_max - u_min)
+                     u_max - u_min, neighbours)
     g_ub = np.minimum(search.nearest_vehicle - sep - Uf - u_min, search.nearest_obstacle - sep - Uf)
     if capped_old.any():
         g_ub = g_ub - h * capped_old
@@ -952,8 +993,8 @@ def _project(c: Vec, src: IntArray, seg: IntArray, starts: IntArray, owner: IntA
         starts, owner, seg = _segments(src)
     count = _counts(starts, src.size)
     # Only a command that breaks one of its constraints can move (within the tolerance for
-    # two or more). Vehicles with one, two, or more constraints are solved apart: the
-    # candidates grow with the number of constraints, and most vehicles have one or two.
+    # two or more). Vehicles with one constraint are projected at once; those with more go
+    # to the search of candidates (which most settle at its first or second step).
     tol = _RESIDUAL_M_S
     smin = np.minimum.reduceat(slack, starts)
     one = ((count == 1) & (smin < 0.0)).nonzero()[0]
@@ -963,12 +1004,9 @@ def _project(c: Vec, src: IntArray, seg: IntArray, starts: IntArray, owner: IntA
         rows = owner[one]
         for x, nx in zip(c, nrm, strict=True):
             x[rows] -= viol * nx[e]
-    two = ((count == 2) & (smin < -tol)).nonzero()[0]
-    if two.size:
-        _project_two(c, owner[two], starts[two], nrm, bound)
     widest = int(count.max())
-    if widest >= 3:
-        more = (count >= 3) & (smin < -tol)
+    if widest >= 2:
+        more = (count >= 2) & (smin < -tol)
         if more.any():
             e_in = more[seg].nonzero()[0]
             if e_in.size < src.size:
@@ -976,53 +1014,6 @@ def _project(c: Vec, src: IntArray, seg: IntArray, starts: IntArray, owner: IntA
                 starts, owner, seg = _segments(src)
                 nrm, bound, slack = _take(nrm, e_in), bound[e_in], slack[e_in]
             _project_group(c, src, seg, starts, owner, nrm, bound, slack, widest)
-
-
-def _project_two(c: Vec, owner: IntArray, first: IntArray, nrm: Vec, bound: FloatArray) -> None:
-    """The projection on two half-spaces (edges ``first`` and ``first + 1`` of each vehicle)."""
-    n1, n2 = _take(nrm, first), _take(nrm, first + 1)
-    b1, b2 = bound[first], bound[first + 1]
-    cs = _take(c, owner)
-    r1 = _dot(n1, cs) - b1  # > 0: violated
-    r2 = _dot(n2, cs) - b2
-    tol = _RESIDUAL_M_S
-    live = (~((r1 <= tol) & (r2 <= tol))).nonzero()[0]  # the others' commands are admissible
-    if live.size == 0:
-        return
-    if live.size < owner.size:
-        owner, n1, n2, cs = owner[live], _take(n1, live), _take(n2, live), _take(cs, live)
-        r1, r2 = r1[live], r2[live]
-    g12 = _dot(n1, n2)
-    # On plane 1 (|n| = 1): c - r1 n1, admissible if it satisfies 2; likewise on plane 2.
-    ok1 = r2 - r1 * g12 <= tol
-    ok2 = r1 - r2 * g12 <= tol
-    det = 1.0 - g12 * g12
-    ok12 = det > 1e-12
-    inv = np.where(ok12, 1.0 / np.where(ok12, det, 1.0), 0.0)
-    mu1 = (r1 - g12 * r2) * inv
-    mu2 = (r2 - g12 * r1) * inv
-    d1 = np.where(ok1, r1 * r1, np.inf)
-    d2 = np.where(ok2, r2 * r2, np.inf)
-    x12 = tuple(x - mu1 * p - mu2 * q for x, p, q in zip(cs, n1, n2, strict=True))
-    dx = tuple(x - y for x, y in zip(x12, cs, strict=True))
-    d12 = np.where(ok12, _dot(dx, dx), np.inf)
-    first_ = d1 <= d2
-    dmin = np.minimum(d1, d2)
-    take12 = d12 < dmin
-    dmin = np.minimum(dmin, d12)
-    move = np.isfinite(dmin)
-    if move.all():
-        rows = owner
-        for x, xc, p, q, x2 in zip(c, cs, n1, n2, x12, strict=True):
-            x[rows] = np.where(take12, x2, np.where(first_, xc - r1 * p, xc - r2 * q))
-        return
-    mi = move.nonzero()[0]
-    rows = owner[mi]
-    t12, f1 = take12[mi], first_[mi]
-    r1m, r2m = r1[mi], r2[mi]
-    for x, xc, p, q, x2 in zip(c, cs, n1, n2, x12, strict=True):
-        xm = xc[mi]
-        x[rows] = np.where(t12, x2[mi], np.where(f1, xm - r1m * p[mi], xm - r2m * q[mi]))
 
 
 def _rank_exact(eid: IntArray, nrm: Vec, bound: FloatArray, slack: FloatArray) -> tuple[IntArray, FloatArray]:

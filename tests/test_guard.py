@@ -489,6 +489,40 @@ def test_tree_search_matches_dense_with_stragglers_unguarded_and_state(dims) -> 
     assert tree.intervened.any() and not tree.intervened.all()
 
 
+def test_neighbour_list_kept_across_ticks_gives_the_fresh_search_bit_for_bit() -> None:
+    # Above DENSE_MAX_N a GuardState keeps a Verlet list of pairs and reuses it while no
+    # vehicle has moved far enough to matter; a state whose list is dropped before every
+    # call searches afresh. Both must decide the same, bit for bit, as the flock flies,
+    # speeds up (wider search) and has one vehicle jump (the list is rebuilt).
+    from swarmctl.guard import DENSE_MAX_N
+
+    rng = np.random.default_rng(23)
+    n = DENSE_MAX_N + 60
+    side = int(np.ceil(np.sqrt(n)))
+    pos = np.array([(i % side, i // side) for i in range(n)], float) * 5.0 + rng.uniform(-1, 1, (n, 2))
+    vel = np.tile([2.0, 1.0], (n, 1)) + rng.normal(0, 0.4, (n, 2))
+    obs = rng.uniform(-5, side * 5.0 + 5, (20, 2))
+    params = replace(P, delay_s=0.3)
+    kept, fresh = GuardState(0.05), GuardState(0.05)
+    builds = []  # how many lists the kept state had built by each tick
+    for k in range(60):
+        cmd = vel + rng.normal(0, 0.6 if k < 40 else 1.5, (n, 2))  # faster commands later: a wider search
+        if k == 45:
+            pos[7] += 30.0  # one vehicle far off: the list no longer covers it
+        fresh._neighbours.clear()
+        a = guard(pos, vel, cmd, params, uncertainty_m=0.3, obstacles=obs, state=kept)
+        b = guard(pos, vel, cmd, params, uncertainty_m=0.3, obstacles=obs, state=fresh)
+        builds.append(kept._neighbours[0]["builds"])
+        assert np.array_equal(a.velocity, b.velocity)
+        assert np.array_equal(a.speed_limit_m_s, b.speed_limit_m_s)
+        assert np.array_equal(a.intervened, b.intervened)
+        pos = pos + 0.05 * a.velocity
+        vel = a.velocity
+    assert a.intervened.any()
+    assert 3 <= builds[-1] <= 30, builds  # reused on most ticks, rebuilt as the flock flew and jumped
+    assert builds[45] == builds[44] + 1
+
+
 # --- 9. the closed-form limit ---------------------------------------------------------------------
 
 
