@@ -510,6 +510,9 @@ class _Search:
         self.width = n + k_all  # edge keys: source * width + object
         self.nearest_vehicle = np.full(b * n, np.inf)
         self.nearest_obstacle = np.full(b * n, np.inf)
+        # The nearest obstacle distances come from the squared distances the edges use
+        # (the dense arrays), not from a tree of the obstacle points.
+        self.nearest_obstacle_exact = True
         self.sources = active.nonzero()[0]
         k = obstacles[0].size
         self._dense = n <= DENSE_MAX_N or (b > 1 and b * n * n <= DENSE_MAX_BATCH_PAIRS)
@@ -561,6 +564,7 @@ class _Search:
                 self._dist2_o = _dot(off_o, off_o)  # (K, S)
                 self.nearest_obstacle[self.sources] = np.sqrt(self._dist2_o.min(axis=0))
             else:
+                self.nearest_obstacle_exact = False
                 self._tree_o = cKDTree(np.stack(obstacles, axis=1))
                 self.nearest_obstacle[self.sources] = self._tree_o.query(np.stack(mine, axis=1))[0]
 
@@ -813,7 +817,10 @@ def _guard_flat(
     need_max = need(vmax)
     search = _Search(Pf, X, b, n, Af, obs, rows, k_all, vehicle_reach(need_max), sep + Uf + need_max,
                      u_max - u_min, neighbours)
-    g_ub = np.minimum(search.nearest_vehicle - sep - Uf - u_min, search.nearest_obstacle - sep - Uf)
+    # The gap to the nearest obstacle point, as its edge would give it (the rounding is
+    # monotonic, so the nearest distance gives the least gap, bit for bit).
+    g_obs = search.nearest_obstacle - sep - Uf
+    g_ub = np.minimum(search.nearest_vehicle - sep - Uf - u_min, g_obs)
     if capped_old.any():
         g_ub = g_ub - h * capped_old
     with np.errstate(invalid="ignore"):
@@ -822,7 +829,11 @@ def _guard_flat(
     need_ub = need(cap_ub)
     with np.errstate(invalid="ignore"):
         r_veh = np.maximum(vehicle_reach(need_ub), search.nearest_vehicle + (u_max - u_min))
-        r_obs = np.maximum(sep + Uf + need_ub, search.nearest_obstacle)
+        # The nearest obstacle point's gap is known without its edge, where the search
+        # measured it as the edges do; else its edge is searched for too.
+        r_obs = sep + Uf + need_ub
+        if not search.nearest_obstacle_exact:
+            r_obs = np.maximum(r_obs, search.nearest_obstacle)
     r_veh = np.where(np.isfinite(r_veh), r_veh, 0.0) * _RADIUS_SLACK + 1e-9
     r_obs = np.where(np.isfinite(r_obs), r_obs, 0.0) * _RADIUS_SLACK + 1e-9
     edges = search.edges(r_veh, r_obs)
@@ -830,20 +841,14 @@ def _guard_flat(
     limit = np.full(flat_n, vmax)
     c = tuple(x.copy() for x in C)
 
-    if edges.src.size == 0:
-        over = Af & (cmd_speed > vmax)
-        if over.any():
-            io = over.nonzero()[0]
-            _scale_rows(c, io, vmax / cmd_speed[io])
-        return c, Af & _differs(c, C), limit, np.zeros(0, np.int64), over
-
     # Phase 1, every edge: the gaps, and the speed cap from the nearest of them.
+    g_near = g_obs.copy() if search.nearest_obstacle_exact else np.full(flat_n, np.inf)
     src, obj, dst, dist = edges.src, edges.obj, edges.dst, edges.dist
-    is_veh = obj < n
-    gap_full = dist - sep - Uf[src] - np.where(is_veh, Uf[dst], 0.0)
-    starts, owner, seg = _segments(src)
-    g_near = np.full(flat_n, np.inf)
-    g_near[owner] = np.minimum.reduceat(gap_full, starts)
+    if src.size:
+        is_veh = obj < n
+        gap_full = dist - sep - Uf[src] - np.where(is_veh, Uf[dst], 0.0)
+        starts, owner, seg = _segments(src)
+        g_near[owner] = np.minimum(g_near[owner], np.minimum.reduceat(gap_full, starts))
     if capped_old.any():
         g_near = g_near - h * capped_old
     cap = np.where(np.isinf(g_near), vmax, np.minimum(vmax, _speed_limit(g_near, tau, a)))
@@ -855,6 +860,9 @@ def _guard_flat(
     if over.any():
         io = over.nonzero()[0]
         _scale_rows(c, io, cap[io] / cmd_speed[io])
+    if src.size == 0:
+        limit[Af] = cap[Af]
+        return c, Af & _differs(c, C), limit, np.zeros(0, np.int64), over
 
     # Phase 2, only edges that can bind this command or this velocity: the limit of an edge
     # whose gap share exceeds g_need(X) is above X, the larger of the vehicle's speeds.
