@@ -209,6 +209,8 @@ class GuardState:
         self._count: NDArray[np.int64] = np.zeros(0, np.int64)
         self._lead: tuple[int, ...] = ()
         self._sent: list[FloatArray] = []  # flat (B * N, D) commands, oldest first
+        self._stack: FloatArray | None = None  # the last W of them, (W, B * N, D), kept as a ring
+        self._stack_next = 0
         self._neighbours: dict[int, dict[str, object]] = {}  # per episode: a Verlet list (_pairs_within)
 
     @property
@@ -240,13 +242,22 @@ class GuardState:
         w = self._window(delay_s)
         if w == 0 or len(self._sent) < w:
             return None
-        return np.stack(self._sent[-w:])
+        if self._stack is None or self._stack.shape[0] != w:
+            self._stack = np.stack(self._sent[-w:])
+            self._stack_next = 0  # the oldest row: the next to be overwritten
+        return self._stack  # its rows in no particular order: the guard only takes their maximum
 
     def _record(self, sent: FloatArray, delay_s: float) -> None:
         w = self._window(delay_s)
         if w:
             self._sent.append(sent)
             del self._sent[:-w]
+            if self._stack is not None:
+                if self._stack.shape[0] == w:  # a ring of the last w: overwrite the oldest
+                    self._stack[self._stack_next] = sent
+                    self._stack_next = (self._stack_next + 1) % w
+                else:
+                    self._stack = None
 
 
 @overload
@@ -698,7 +709,7 @@ def guard(
     unc = np.zeros(lead) if uncertainty_m is None else np.asarray(uncertainty_m, dtype=np.float64)
     if unc.shape != lead:
         unc = np.broadcast_to(unc, lead)
-    if not np.isfinite(unc).all() or (unc < 0.0).any():
+    if unc.size and not (float(unc.min()) >= 0.0 and math.isfinite(float(unc.max()))):  # NaN fails both
         raise ValueError("uncertainty_m must be finite and >= 0")
     act = (np.ones(lead, np.bool_) if active is None
            else np.broadcast_to(np.asarray(active, dtype=np.bool_), lead))
