@@ -77,15 +77,24 @@ def tick(case: dict[str, np.ndarray], params: GuardParams, state: GuardState | N
         speed = np.sqrt(np.einsum("...d,...d->...", case["vel"], case["vel"]))
         uncertainty = 0.3 + speed * 0.02 + 0.5 * params.max_decel_m_s2 * age * age
     else:
-        n = case["pos"].shape[0]
-        pos3 = np.column_stack([case["pos"], np.full(n, -10.0)])
-        vel3 = np.column_stack([case["vel"], np.zeros(n)])
-        est = predict(pos3, vel3, age, np.full(n, params.delay_s), clock_error_s=np.full(n, 0.02),
+        # What the controller holds for each vehicle already (NED, per-vehicle delays and
+        # clock errors): only the estimator and the guard are timed.
+        if "pos_ned" not in case:
+            case = ned_inputs(case, params)
+        est = predict(case["pos_ned"], case["vel_ned"], age, case["delay_s"], clock_error_s=case["clock_s"],
                       position_error_m=0.3, max_accel_m_s2=params.max_decel_m_s2, history=sent,
-                      now_s=float(sent.time_s.max()), fastest_way_out_s=np.full(n, 0.01))  # fmt: skip
+                      now_s=float(sent.time_s[-1]), fastest_way_out_s=case["fastest_s"])  # fmt: skip
         predicted, uncertainty = est.now_ned_m[:, :2], est.uncertainty_m
     return guard(predicted, case["vel"], case["cmd"], params, uncertainty_m=uncertainty,
                  obstacles=case["obstacles"], state=state)
+
+
+def ned_inputs(case: dict[str, np.ndarray], params: GuardParams) -> dict[str, np.ndarray]:
+    """The case with the estimator's inputs as the controller keeps them (3-D NED, per vehicle)."""
+    n = case["pos"].shape[0]
+    return {**case, "pos_ned": np.column_stack([case["pos"], np.full(n, -10.0)]),
+            "vel_ned": np.column_stack([case["vel"], np.zeros(n)]), "delay_s": np.full(n, params.delay_s),
+            "clock_s": np.full(n, 0.02), "fastest_s": np.full(n, 0.01)}
 
 
 class Flying:
@@ -95,15 +104,18 @@ class Flying:
     since it was built, so a flock that stood still would only ever time the reuse.
     """
 
-    def __init__(self, case: dict[str, np.ndarray]) -> None:
-        self.case = dict(case)
+    def __init__(self, case: dict[str, np.ndarray], params: GuardParams) -> None:
+        self.case = ned_inputs(case, params) if case["pos"].ndim == 2 else dict(case)
         self.start = case["pos"].copy()
         self.k = 0
 
     def advance(self) -> dict[str, np.ndarray]:
-        self.case["pos"] = self.start + self.case["vel"] * (PERIOD_S * (self.k % CYCLE))
+        c = self.case
+        c["pos"] = self.start + c["vel"] * (PERIOD_S * (self.k % CYCLE))
+        if "pos_ned" in c:
+            c["pos_ned"][:, :2] = c["pos"]
         self.k += 1
-        return self.case
+        return c
 
 
 def per_tick_ms(fn: Callable[[], object], ticks: int) -> list[float]:
@@ -133,7 +145,7 @@ def main() -> None:
     for name, case, params in cases:
         state = GuardState(period_s=PERIOD_S)  # as the controller: it knows the pipeline
         sent = history(case) if case["pos"].ndim == 2 else None
-        fly = Flying(case)
+        fly = Flying(case, params)
         for _ in range(state._window(params.delay_s)):  # fill the pipeline first
             tick(fly.advance(), params, state, sent)
         step = functools.partial(lambda f, p, st, h: tick(f.advance(), p, st, h), fly, params, state, sent)
