@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -26,7 +25,7 @@ from sitl_sim.config import SimConfig, VehicleConfig
 from sitl_sim.flavours import Behaviour, Profile, make_profile
 from sitl_sim.fleet import Fleet
 from sitl_sim.origins import Origins
-from sitl_sim.params import INT32, parameters
+from sitl_sim.params import ParamStore, parse_param_id
 
 __all__ = ["STREAM_DEFAULTS_HZ", "Autopilot", "LandedState"]
 
@@ -39,6 +38,10 @@ DENIED: int = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED: int = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED: int = mavlink.MAV_RESULT_FAILED
 
+# MAVLink FTP (mavlink.io/en/services/ftp.html): opcodes and the NAK errors used here.
+_FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS, _FTP_ACK, _FTP_NAK = 1, 2, 128, 129
+_FTP_PATH_OPCODES = frozenset({3, 4, 6, 8, 9, 10, 11, 12, 13, 14})  # list, open, create, remove, ..., CRC
+_FTP_ERR_INVALID_SESSION, _FTP_ERR_FILE_NOT_FOUND = 4, 10
 FORCE_MAGIC = 21196  # ARM_DISARM param2 that forces (dis)arming, as in PX4 and ArduPilot
 MAX_SPEED_M_S = 100.0  # setpoints beyond this are absurd for a quadcopter: rejected
 MAX_RANGE_M = 100_000.0
@@ -204,9 +207,11 @@ class Autopilot:
             "PARAM_REQUEST_LIST": self._on_param_list,
             "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             "TIMESYNC": self._on_timesync,
         }
-        self.params = parameters(vehicle.flavour, vehicle.system_id, config.failsafe)
+        self.params = ParamStore(vehicle.flavour, vehicle.system_id, config.failsafe)
+        self.flavour = vehicle.flavour
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -554,37 +559,88 @@ class Autopilot:
         return ACCEPTED
 
     # ------------------------------------------------------------------ parameters
-    def _param_value(self, index: int) -> None:
-        name, value, kind = self.params[index]
-        if kind == INT32 and self.profile.param_bytewise:
-            # PX4 carries integers bit for bit in the float field.
-            value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        self.send(mavlink.MAVLink_param_value_message(name.encode(), value, kind, len(self.params), index))
+    def _param_value(self, index: int, reported_index: int | None = None) -> None:
+        name, value, kind = self.params.wire(index)
+        at = index if reported_index is None else reported_index
+        self.send(mavlink.MAVLink_param_value_message(name.encode(), value, kind, len(self.params), at))
+
+    def _param_error(self, msg: Any, name: str, index: int) -> None:
+        """PX4's answer to a name or index it does not have (MavlinkParametersManager::send_error,
+        addressed to the asker); ArduPilot does not answer."""
+        if self.params.px4:
+            error = mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST
+            self.send(mavlink.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          name.encode()[:16], index, error))  # fmt: skip
 
     def _on_param_list(self, msg: Any) -> None:
         if self._addressed(msg.target_system, msg.target_component):
             for k in range(len(self.params)):
                 self._param_value(k)
 
-    def _param_index(self, param_id: Any, index: int) -> int | None:
-        if 0 <= index < len(self.params):
-            return index
-        name = param_id.decode(errors="replace") if isinstance(param_id, bytes) else str(param_id)
-        name = name.rstrip("\x00")
-        return next((k for k, p in enumerate(self.params) if p[0] == name), None)
-
     def _on_param_read(self, msg: Any) -> None:
-        if self._addressed(msg.target_system, msg.target_component):
-            k = self._param_index(msg.param_id, msg.param_index)
-            if k is not None:
-                self._param_value(k)
+        if not self._addressed(msg.target_system, msg.target_component):
+            return
+        if msg.param_index >= 0:  # by index (PX4 and ArduPilot both look the index up first)
+            if msg.param_index < len(self.params):
+                self._param_value(msg.param_index)
+            else:
+                self._param_error(msg, "", msg.param_index)
+            return
+        name = parse_param_id(msg.param_id)
+        k = self.params.find(name)
+        if k is None:
+            self._param_error(msg, name, -1)
+        else:
+            self._param_value(k)
 
     def _on_param_set(self, msg: Any) -> None:
-        # Read-only: echo the unchanged value, which a ground station reads as refused.
-        if self._addressed(msg.target_system, msg.target_component):
-            k = self._param_index(msg.param_id, -1)
-            if k is not None:
-                self._param_value(k)
+        if not self._addressed(msg.target_system, msg.target_component):
+            return
+        name = parse_param_id(msg.param_id)
+        result = self.params.set(name, float(msg.param_value), int(msg.param_type))
+        if result.index is None:
+            if self.params.find(name) is None:
+                self._param_error(msg, name, -1)
+            return
+        self._apply_params()
+        # PX4 answers at the parameter's index; ArduPilot broadcasts it with index -1 (the
+        # uint16 field carries it as 65535).
+        self._param_value(result.index, None if self.params.px4 else 0xFFFF)
+        if result.warning:
+            self.statustext(result.warning, mavlink.MAV_SEVERITY_WARNING)
+
+    def _apply_params(self) -> None:
+        """The behaviour follows the parameters from now on (limits of the flight in progress too)."""
+        cruise_changed = self.params.failsafe.cruise_speed_m_s != self.fs.cruise_speed_m_s
+        self.fs = self.params.failsafe
+        self.profile = make_profile(self.flavour, self.fs)
+        if cruise_changed:
+            self.cruise_speed_m_s = self.fs.cruise_speed_m_s
+        i = self.index
+        self.fleet.horizontal_limit_m_s[i] = self.cruise_speed_m_s
+        self.fleet.vertical_limit_m_s[i] = self.fs.climb_speed_m_s
+        if self.behaviour is Behaviour.LAND or (self.behaviour is Behaviour.RTL and self.rtl_phase == 2):
+            self.fleet.velocity_ff_ned_m_s[i] = (0.0, 0.0, self.fs.land_speed_m_s)
+
+    def _on_ftp(self, msg: Any) -> None:
+        """No MAVLink FTP here: every request is refused at once (NAK), so a ground station
+        falls back to the parameter protocol instead of waiting for its FTP timeout."""
+        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, 1):
+            return
+        p = bytes(msg.payload)
+        opcode = p[3]
+        if opcode in (_FTP_ACK, _FTP_NAK, 0):
+            return  # a reply, or nothing asked
+        seq = (p[0] | p[1] << 8) + 1
+        if opcode in (_FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS):
+            reply_op, size, error = _FTP_ACK, 0, 0  # no session is open: nothing to end
+        else:
+            reply_op, size = _FTP_NAK, 1
+            error = _FTP_ERR_FILE_NOT_FOUND if opcode in _FTP_PATH_OPCODES else _FTP_ERR_INVALID_SESSION
+        payload = [seq & 0xFF, seq >> 8 & 0xFF, p[2], reply_op, size, opcode, 0, 0, 0, 0, 0, 0, error]
+        payload += [0] * (251 - len(payload))
+        to = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.send(mavlink.MAVLink_file_transfer_protocol_message(0, *to, payload))
 
     # ------------------------------------------------------------------ setpoints
     def _on_setpoint_local(self, msg: Any) -> None:

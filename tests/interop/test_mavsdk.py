@@ -8,6 +8,7 @@ import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sitl_sim.config import PortsConfig, SimConfig, VehicleConfig
@@ -111,3 +112,49 @@ async def test_mavsdk_sees_every_system_on_a_shared_port() -> None:
             by_id = {await s.get_system_id(): s for s in systems}
             await ActionAsync(by_id[2]).arm()
             assert [sim.truth(i).armed for i in (1, 2, 3)] == [False, True, False]
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_mavsdk_sets_and_gets_parameters_and_the_takeoff_altitude_is_flown(flavour: str) -> None:
+    port = free_udp_port()
+    cfg = SimConfig(
+        vehicles=(VehicleConfig(1, flavour),),  # type: ignore[arg-type]
+        ports=PortsConfig(base_port=port),
+        speedup=SPEEDUP,
+    )
+    name, value = ("COM_OF_LOSS_T", 4.0) if flavour == "px4" else ("FS_GCS_TIMEOUT", 4.0)
+    int_name, int_value = ("NAV_DLL_ACT", 3) if flavour == "px4" else ("FS_GCS_ENABLE", 1)
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            param = ParamAsync(system)
+            action = ActionAsync(system)
+            telemetry = TelemetryAsync(system)
+
+            await param.set_param_float(name, value)  # raises ParamError unless answered with it
+            assert await param.get_param_float(name) == value
+            await param.set_param_int(int_name, int_value)
+            assert await param.get_param_int(int_name) == int_value
+            with pytest.raises(ParamError):
+                await param.set_param_float("NO_SUCH_PARAM", 1.0)
+            ap = sim.by_system_id[1]
+            if flavour == "px4":
+                assert ap.profile.setpoint_timeout_s == 4.0 and ap.fs.px4_dl_loss_action == "land"
+            else:
+                assert ap.fs.ardupilot_gcs_timeout_s == 4.0 and ap.fs.ardupilot_gcs_failsafe == "rtl"
+
+            # Action.set_takeoff_altitude: MIS_TAKEOFF_ALT on PX4 (MAVSDK keeps it itself for ArduPilot)
+            await action.set_takeoff_altitude(6.0)
+            assert await action.get_takeoff_altitude() == pytest.approx(6.0)
+            if flavour == "px4":
+                assert ap.fs.takeoff_alt_m == 6.0  # through PARAM_SET, as PX4 takes it
+            assert await _first(telemetry.subscribe_health_all_ok(), bool, 10.0)
+            await action.arm()
+            await action.takeoff()
+            pos = await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 5.5, 20.0)
+            assert pos is not None
+            await asyncio.sleep(2.0 / SPEEDUP)
+            assert abs(-sim.truth(1).position_ned_m[2] - 6.0) < 0.4

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from tests.sitl.client import NAN, stream_velocity
-from tests.sitl.conftest import Factory, config
+from tests.sitl.conftest import Factory
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 PX4_OFFBOARD = 6 << 16
@@ -144,31 +144,6 @@ async def test_set_mode_message_and_command_int(make_sim: Factory) -> None:
     assert acks == {176: ACCEPTED, 520: ACCEPTED}
     assert client.last("HEARTBEAT", 1).custom_mode == 4
     assert any(m.get_type() == "AUTOPILOT_VERSION" for m in client.messages[before:])
-
-
-async def test_parameters_list_read_and_refused_set(make_sim: Factory) -> None:
-    import struct
-
-    from pymavlink.dialects.v20 import common as mavlink
-
-    sim, client = await make_sim(config(vehicles=2, flavour="px4"))
-    p2 = sim.vehicle_ports[1]
-    client.send(mavlink.MAVLink_param_request_list_message(2, 1), port=p2)
-    await sim.advance(0.2)
-    values = {m.param_id: m for m in client.of_type("PARAM_VALUE", 2)}
-    assert {"MAV_SYS_ID", "COM_OF_LOSS_T", "MIS_TAKEOFF_ALT"} <= set(values)
-    count = values["MAV_SYS_ID"].param_count
-    assert len(values) == count
-    # PX4 sends integers bytewise
-    raw = struct.unpack("<i", struct.pack("<f", values["MAV_SYS_ID"].param_value))[0]
-    assert raw == 2
-    assert values["COM_OF_LOSS_T"].param_value == 1.0
-    before = len(client.messages)
-    client.send(mavlink.MAVLink_param_set_message(2, 1, b"COM_OF_LOSS_T", 5.0, 9), port=p2)
-    client.send(mavlink.MAVLink_param_request_read_message(2, 1, b"MIS_TAKEOFF_ALT", -1), port=p2)
-    await sim.advance(0.2)
-    echoed = {m.param_id: m.param_value for m in client.messages[before:] if m.get_type() == "PARAM_VALUE"}
-    assert echoed == {"COM_OF_LOSS_T": 1.0, "MIS_TAKEOFF_ALT": 2.5}
 
 
 async def test_ardupilot_parameters_are_cast(make_sim: Factory) -> None:
