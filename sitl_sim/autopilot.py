@@ -374,6 +374,12 @@ class Autopilot:
                 result = self._cmd_request_message(float(MSG_IDS["AUTOPILOT_VERSION"]))
             elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
                 result = self._cmd_change_speed(p[1])
+            elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+                result = self._cmd_get_message_interval(p[0], msg)
+            elif cmd == mavlink.MAV_CMD_DO_SET_HOME:
+                result = self._cmd_set_home(p)
+            elif cmd == mavlink.MAV_CMD_DO_REPOSITION:
+                result = self._cmd_reposition(p, getattr(msg, "frame", mavlink.MAV_FRAME_GLOBAL))
             else:
                 result = UNSUPPORTED
         except (ValueError, OverflowError):  # int() of absurd floats
@@ -549,6 +555,79 @@ class Autopilot:
         if not _finite(msgid) or int(msgid) not in NAMES_BY_ID:
             return UNSUPPORTED
         self.requested_once.append(int(msgid))
+        return ACCEPTED
+
+    def _cmd_get_message_interval(self, msgid: float, msg: Any) -> int:
+        """MESSAGE_INTERVAL of one message: its interval in us, -1 when not streamed, 0 when this
+        vehicle never sends it (ArduPilot GCS_MAVLINK::handle_command_get_message_interval; PX4
+        MavlinkReceiver::get_message_interval answers the stream's interval likewise)."""
+        if not _finite(msgid) or not 0 <= msgid < 1 << 24:
+            return DENIED
+        mid = int(msgid)
+        k = STREAM_INDEX.get(mid)
+        if k is not None:
+            hz = float(self.rates_hz[k])
+            interval = round(1e6 / hz) if hz > 0.0 else -1
+        else:
+            interval = -1 if mid in NAMES_BY_ID else 0
+        self.send(mavlink.MAVLink_message_interval_message(mid, interval))
+        return ACCEPTED
+
+    def _cmd_set_home(self, p: list[float]) -> int:
+        """DO_SET_HOME: param1 = 1 the current position, else latitude, longitude, altitude AMSL
+        (params 5-7); PX4 Commander::handle_command, ArduPilot GCS_MAVLINK::handle_command_do_set_home."""
+        if _finite(p[0]) and p[0] == 1.0:
+            self.home_world = self.position.copy()
+        else:
+            lat, lon, alt = p[4], p[5], p[6]
+            if not (_finite(lat, lon, alt) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                return DENIED
+            home = self.origins.world_from_geodetic(lat, lon, alt)
+            if not np.all(np.isfinite(home)) or np.any(np.abs(home - self.position) > MAX_RANGE_M):
+                return DENIED
+            self.home_world = home
+        self.requested_once.append(MSG_IDS["HOME_POSITION"])  # ground stations see the new home at once
+        return ACCEPTED
+
+    def _cmd_reposition(self, p: list[float], frame: int) -> int:
+        """DO_REPOSITION (MAVSDK goto_location): fly to latitude, longitude, altitude (params 5-7,
+        NaN = keep that coordinate), at ground speed param1 when > 0.
+
+        PX4 (Commander::handle_command, then the navigator): only with the change-mode flag
+        (param2 bit 0) and no other bit, else UNSUPPORTED; switches to AUTO.LOITER and goes
+        there when armed. ArduPilot (GCS_MAVLINK_Copter::handle_command_int_do_reposition):
+        DENIED outside GUIDED without the flag or for an invalid latitude/longitude; else
+        GUIDED with that destination."""
+        flags = int(p[1]) if _finite(p[1]) else 0
+        px4 = self.profile.name == "px4"
+        if px4 and (flags & 1 == 0 or flags & ~1):
+            return UNSUPPORTED
+        if not px4 and self.behaviour is not Behaviour.SETPOINT and not flags & 1:
+            return DENIED
+        lat, lon, alt = p[4], p[5], p[6]
+        here_lat, here_lon, here_alt = (float(x) for x in self.origins.geodetic(self.position))
+        if not _finite(lat, lon):
+            if not px4:
+                return DENIED
+            lat, lon = here_lat, here_lon
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return DENIED
+        if not _finite(alt):
+            alt = here_alt
+        elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt += self._home_alt_amsl_m()
+        target = self.origins.world_from_geodetic(lat, lon, alt)
+        if not np.all(np.isfinite(target)) or np.any(np.abs(target - self.position) > MAX_RANGE_M):
+            return DENIED
+        if px4:
+            self._set_behaviour(Behaviour.HOLD)
+        elif self.behaviour is not Behaviour.SETPOINT:
+            self._set_behaviour(Behaviour.SETPOINT)
+        if self.armed and not self._on_ground():
+            self.fleet.set_position(self.index, target)
+            self.setpoint_is_velocity = False
+            if _finite(p[0]) and p[0] > 0.0:
+                self.fleet.horizontal_limit_m_s[self.index] = min(float(p[0]), self.config.max_speed_m_s)
         return ACCEPTED
 
     def _cmd_change_speed(self, speed: float) -> int:

@@ -158,3 +158,40 @@ async def test_mavsdk_sets_and_gets_parameters_and_the_takeoff_altitude_is_flown
             assert pos is not None
             await asyncio.sleep(2.0 / SPEEDUP)
             assert abs(-sim.truth(1).position_ned_m[2] - 6.0) < 0.4
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_mavsdk_goto_location_flies_there_and_holds(flavour: str) -> None:
+    port = free_udp_port()
+    cfg = SimConfig(
+        vehicles=(VehicleConfig(1, flavour),),  # type: ignore[arg-type]
+        ports=PortsConfig(base_port=port),
+        speedup=SPEEDUP,
+    )
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            action = ActionAsync(system)
+            telemetry = TelemetryAsync(system)
+            assert await _first(telemetry.subscribe_health_all_ok(), bool, 10.0)
+            await action.arm()
+            await action.takeoff()
+            assert await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 2.0, 20.0)
+            here = await _first(telemetry.subscribe_position(), lambda p: True, 5.0)
+            # 15 m north, 3 m higher: 1 m of latitude is 1 / 111 320 degrees
+            lat = here.latitude_deg + 15.0 / 111_320.0
+            await action.goto_location(lat, here.longitude_deg, here.absolute_altitude_m + 3.0, float("nan"))
+            start = sim.truth(1).position_ned_m
+            deadline = asyncio.get_running_loop().time() + 30.0 / SPEEDUP + 5.0
+            while asyncio.get_running_loop().time() < deadline:
+                now = sim.truth(1).position_ned_m
+                if abs(now[0] - start[0] - 15.0) < 0.6 and abs(now[2] - start[2] + 3.0) < 0.6:
+                    break
+                await asyncio.sleep(0.05)
+            now = sim.truth(1)
+            assert abs(now.position_ned_m[0] - start[0] - 15.0) < 0.6
+            assert abs(now.position_ned_m[2] - start[2] + 3.0) < 0.6
+            assert now.mode == ("AUTO.LOITER" if flavour == "px4" else "GUIDED")
