@@ -24,6 +24,7 @@ from sitl_sim.codec import Timesync, mavlink, timesync_target
 from sitl_sim.config import SimConfig, VehicleConfig
 from sitl_sim.flavours import Behaviour, Profile, make_profile
 from sitl_sim.fleet import Fleet
+from sitl_sim.missions import DO_CHANGE_SPEED, GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
 from sitl_sim.origins import Origins
 from sitl_sim.params import ParamStore, parse_param_id
 
@@ -42,6 +43,10 @@ FAILED: int = mavlink.MAV_RESULT_FAILED
 _FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS, _FTP_ACK, _FTP_NAK = 1, 2, 128, 129
 _FTP_PATH_OPCODES = frozenset({3, 4, 6, 8, 9, 10, 11, 12, 13, 14})  # list, open, create, remove, ..., CRC
 _FTP_ERR_INVALID_SESSION, _FTP_ERR_FILE_NOT_FOUND = 4, 10
+_MISSION_MESSAGES = ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT",
+                     "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+                     "MISSION_ACK")  # fmt: skip
+MISSION_ACCEPTANCE_M = 2.0  # PX4 NAV_ACC_RAD and ArduPilot WPNAV_RADIUS defaults, when param2 gives none
 FORCE_MAGIC = 21196  # ARM_DISARM param2 that forces (dis)arming, as in PX4 and ArduPilot
 MAX_SPEED_M_S = 100.0  # setpoints beyond this are absurd for a quadcopter: rejected
 MAX_RANGE_M = 100_000.0
@@ -64,6 +69,7 @@ STREAM_DEFAULTS_HZ: dict[str, float] = {
     "BATTERY_STATUS": 0.5,
     "GPS_RAW_INT": 1.0,
     "HOME_POSITION": 0.5,
+    "MISSION_CURRENT": 1.0,
     "GPS_GLOBAL_ORIGIN": 0.2,
     "LOCAL_POSITION_NED": -1.0,  # -1: use config.position_rate_hz
     "GLOBAL_POSITION_INT": -1.0,
@@ -81,6 +87,7 @@ MSG_IDS: dict[str, int] = {
     "AUTOPILOT_VERSION": 148,
     "EXTENDED_SYS_STATE": 245,
     "HOME_POSITION": 242,
+    "MISSION_CURRENT": 42,
     "OBSTACLE_DISTANCE": 330,
 }
 NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
@@ -208,10 +215,16 @@ class Autopilot:
             "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            **dict.fromkeys(_MISSION_MESSAGES, self._on_mission),
             "TIMESYNC": self._on_timesync,
         }
         self.params = ParamStore(vehicle.flavour, vehicle.system_id, config.failsafe)
         self.flavour = vehicle.flavour
+        self.missions = MissionServer(
+            self.send, vehicle.flavour == "px4", self._home_geodetic, self._mission_changed
+        )
+        self.mission_arrived_s: float | None = None  # when the current item's position was reached
+        self.mission_landing = False  # the current NAV_LAND item is descending
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -253,7 +266,8 @@ class Autopilot:
         f = self.fleet
         f.horizontal_limit_m_s[i] = self.cruise_speed_m_s
         f.vertical_limit_m_s[i] = self.fs.climb_speed_m_s
-        if behaviour in (Behaviour.HOLD, Behaviour.IDLE, Behaviour.SETPOINT):
+        self.mission_landing = False
+        if behaviour in (Behaviour.HOLD, Behaviour.IDLE, Behaviour.SETPOINT, Behaviour.MISSION):
             # SETPOINT starts from a hold until the next setpoint arrives.
             f.hold_here(i)
         elif behaviour is Behaviour.TAKEOFF:
@@ -378,6 +392,10 @@ class Autopilot:
                 result = self._cmd_get_message_interval(p[0], msg)
             elif cmd == mavlink.MAV_CMD_DO_SET_HOME:
                 result = self._cmd_set_home(p)
+            elif cmd == mavlink.MAV_CMD_MISSION_START:
+                result = self._cmd_mission_start(p[0])
+            elif cmd == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
+                result = ACCEPTED if _finite(p[0]) and self.missions.set_current(int(p[0])) else DENIED
             elif cmd == mavlink.MAV_CMD_DO_REPOSITION:
                 result = self._cmd_reposition(p, getattr(msg, "frame", mavlink.MAV_FRAME_GLOBAL))
             else:
@@ -498,7 +516,13 @@ class Autopilot:
             self.takeoff_target_down = float(self.home_world[2] - self.fs.takeoff_alt_m)
         if behaviour in (Behaviour.LAND, Behaviour.RTL) and not self.armed:
             return DENIED
+        if behaviour is Behaviour.MISSION:
+            refusal = self._mission_refusal()
+            if refusal is not None:
+                return refusal
         self._set_behaviour(behaviour, custom_mode)
+        if behaviour is Behaviour.MISSION:
+            self._mission_begin()
         if behaviour is Behaviour.SETPOINT:
             self.setpoint_timed_out = False
             if self._stream_fresh():
@@ -636,6 +660,138 @@ class Autopilot:
         self.cruise_speed_m_s = float(speed)
         self.fleet.horizontal_limit_m_s[self.index] = self.cruise_speed_m_s
         return ACCEPTED
+
+    # ------------------------------------------------------------------ missions
+    def _on_mission(self, msg: Any) -> None:
+        if self._addressed(msg.target_system, msg.target_component):
+            self.missions.handle(msg, self.now_s)
+
+    def _home_geodetic(self) -> tuple[float, float, float]:
+        lat, lon, alt = self.origins.geodetic(self.home_world)
+        return float(lat), float(lon), float(alt)
+
+    def _mission_changed(self, mission_type: int) -> None:
+        if mission_type == 0 and self.behaviour is Behaviour.MISSION:
+            self._mission_begin()  # a new mission while flying one: start it from its first item
+
+    def _mission_refusal(self) -> int | None:
+        """Why AUTO.MISSION / AUTO cannot be entered now (a MAV_RESULT), or None."""
+        items = self.missions.mission()
+        if self.profile.name == "px4":
+            if not items:  # Commander: mode requirement "mission" (auto_mission_available)
+                self.statustext("Mode: no valid mission available", mavlink.MAV_SEVERITY_CRITICAL)
+                return TEMPORARILY_REJECTED
+            return None
+        # ArduCopter ModeAuto::init: armed on the ground, the mission must start with a takeoff.
+        seq = self.missions.current
+        if self.armed and self._on_ground() and not (seq < len(items) and items[seq].command == 22):
+            self.statustext("Auto: Missing Takeoff Cmd", mavlink.MAV_SEVERITY_CRITICAL)
+            return FAILED
+        return None
+
+    def _cmd_mission_start(self, first: float) -> int:
+        """MISSION_START. PX4 (Commander::handle_command): a valid mission and first item, then
+        AUTO.MISSION and arming; ArduPilot: AUTO (set_mode), FAILED if that is refused."""
+        items = self.missions.mission()
+        if self.profile.name == "px4":
+            if not items or not _finite(first) or not -1 <= first < len(items):
+                self.statustext("Mission start denied", mavlink.MAV_SEVERITY_CRITICAL)
+                return DENIED
+            if first >= 0:
+                self.missions.set_current(int(first))
+            mode = self._request_mode(self.profile.mode_of(Behaviour.MISSION))
+            if mode != ACCEPTED:
+                return mode
+            return self._cmd_arm([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        result = self._request_mode(self.profile.mode_of(Behaviour.MISSION))
+        return ACCEPTED if result == ACCEPTED else FAILED
+
+    def _mission_target(self, item: Any) -> FloatArray:
+        """The world NED point an item flies to (its altitude relative to home in relative frames)."""
+        if item.frame not in GLOBAL_FRAMES or (item.x == 0 and item.y == 0):
+            lat, lon, _ = self.origins.geodetic(self.position)  # no position: where it is
+            lat_deg, lon_deg = float(lat), float(lon)
+        else:
+            lat_deg, lon_deg = item.lat_deg, item.lon_deg
+        alt = float(item.z) + (self._home_alt_amsl_m() if item.frame in RELATIVE_FRAMES else 0.0)
+        if item.frame not in GLOBAL_FRAMES:
+            alt = self._home_alt_amsl_m() - float(self.position[2])
+        return self.origins.world_from_geodetic(lat_deg, lon_deg, alt)
+
+    def _mission_begin(self) -> None:
+        """Start flying the current item."""
+        self.mission_arrived_s = None
+        self.mission_landing = False
+        items = self.missions.mission()
+        seq = self.missions.current
+        i = self.index
+        while seq < len(items) and items[seq].command == DO_CHANGE_SPEED:
+            self._cmd_change_speed(items[seq].params[1])  # param2: the speed, m/s (-1: no change)
+            seq += 1
+            self.missions.current = seq
+        if seq >= len(items):
+            self.fleet.hold_here(i)  # mission complete: hold where it is (both autopilots loiter)
+            return
+        item = items[seq]
+        self.missions.send_current()
+        if item.command == 20:  # NAV_RETURN_TO_LAUNCH
+            self._set_behaviour(Behaviour.RTL)
+            return
+        target = self._mission_target(item)
+        if item.command == 22:  # NAV_TAKEOFF: straight up to the item's altitude
+            target[:2] = self.position[:2]
+            self.takeoff_target_down = float(target[2])
+        elif item.command == 21:  # NAV_LAND: to its position at the current altitude, then down
+            target[2] = self.position[2]
+        self.fleet.set_position(i, target)
+
+    def _mission_step(self, on_ground: bool) -> bool:
+        """Advance the mission; True when the tick is done (landed and disarmed)."""
+        items = self.missions.mission()
+        seq = self.missions.current
+        if seq >= len(items):
+            return False
+        item = items[seq]
+        i = self.index
+        if self.mission_landing:
+            self.landed_state = LandedState.LANDING
+            if on_ground:
+                self.statustext("Landing complete")
+                self.disarm("Disarmed after landing")
+                self._mission_reached(seq)
+                return True
+            return False
+        target = self.fleet.target_ned_m[i]
+        gap = self.position - target
+        if item.command == 21:
+            radius = 0.3  # over the landing point itself before it descends
+        else:
+            radius = item.params[1] if item.command == 16 and item.params[1] > 0.0 else MISSION_ACCEPTANCE_M
+        if item.command == 22:
+            arrived = abs(gap[2]) < 0.3
+            if not arrived:
+                self.landed_state = LandedState.TAKEOFF
+        else:
+            arrived = math.hypot(gap[0], gap[1]) < radius and abs(gap[2]) < 1.0
+        if not arrived:
+            return False
+        if item.command == 22:
+            self.landed_state = LandedState.IN_AIR
+        if item.command == 21:  # over the landing point: descend
+            self._start_land()
+            self.mission_landing = True
+            return False
+        if self.mission_arrived_s is None:
+            self.mission_arrived_s = self.now_s
+        if item.command == 16 and self.now_s - self.mission_arrived_s < max(item.params[0], 0.0):
+            return False  # NAV_WAYPOINT param1: hold time
+        self._mission_reached(seq)
+        self.missions.current = seq + 1
+        self._mission_begin()
+        return False
+
+    def _mission_reached(self, seq: int) -> None:
+        self.send(mavlink.MAVLink_mission_item_reached_message(seq))
 
     # ------------------------------------------------------------------ parameters
     def _param_value(self, index: int, reported_index: int | None = None) -> None:
@@ -850,6 +1006,7 @@ class Autopilot:
                 self.statustext("Crashed: vehicle down", mavlink.MAV_SEVERITY_EMERGENCY)
             return
         self._check_gcs_link()
+        self.missions.update(now_s)
         on_ground = self._on_ground()
         if not self.armed:
             self.landed_state = LandedState.ON_GROUND if on_ground else LandedState.IN_AIR
@@ -864,6 +1021,8 @@ class Autopilot:
                 self.fleet.target_ned_m[i, 2] = self.takeoff_target_down
             else:
                 self.landed_state = LandedState.TAKEOFF
+            return
+        if b is Behaviour.MISSION and self._mission_step(on_ground):
             return
         if b is Behaviour.RTL and self.rtl_phase < 2:
             self._rtl_step()

@@ -27,6 +27,7 @@ class Behaviour(Enum):
     SETPOINT = "setpoint"  # PX4 OFFBOARD / ArduPilot GUIDED
     LAND = "land"
     RTL = "rtl"
+    MISSION = "mission"  # PX4 AUTO.MISSION / ArduPilot AUTO: flies the uploaded mission
 
 
 def _px4_mode(main: int, sub: int = 0) -> int:
@@ -100,7 +101,8 @@ class Profile:
 # FailsafeBase::Action order (PX4 framework.h): the most severe active action wins.
 _PX4_SEVERITY = {Behaviour.HOLD: 1, Behaviour.RTL: 2, Behaviour.LAND: 3}
 # COM_DLL_EXCEPT bits (Failsafe::isFailsafeIgnored): 2 = auto modes, 4 = offboard.
-_PX4_DLL_EXCEPT_BIT = {Behaviour.HOLD: 2, Behaviour.TAKEOFF: 2, Behaviour.RTL: 2, Behaviour.SETPOINT: 4}
+_PX4_DLL_EXCEPT_BIT = {Behaviour.MISSION: 1, Behaviour.HOLD: 2, Behaviour.TAKEOFF: 2, Behaviour.RTL: 2,
+                       Behaviour.SETPOINT: 4}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,8 @@ class Px4Profile(Profile):
 # Modes whose Mode::is_autopilot() is true (ArduCopter/mode.h): GUIDED (and its takeoff),
 # RTL, LAND. In the others (STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE) the GCS failsafe
 # carries on: FS_OPTIONS' default bit 4, "continue if in pilot controlled modes".
-_ARDUPILOT_AUTOPILOT_MODES = (Behaviour.SETPOINT, Behaviour.TAKEOFF, Behaviour.RTL, Behaviour.LAND)
+_ARDUPILOT_AUTOPILOT_MODES = (Behaviour.SETPOINT, Behaviour.TAKEOFF, Behaviour.RTL, Behaviour.LAND,
+                              Behaviour.MISSION)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -187,6 +190,7 @@ PX4_MODES = {
     _px4_mode(3): Behaviour.IDLE,
     _px4_mode(4, 2): Behaviour.TAKEOFF,
     _px4_mode(4, 3): Behaviour.HOLD,
+    _px4_mode(4, 4): Behaviour.MISSION,
     _px4_mode(4, 5): Behaviour.RTL,
     _px4_mode(4, 6): Behaviour.LAND,
     _px4_mode(6): Behaviour.SETPOINT,
@@ -199,6 +203,7 @@ PX4_BEHAVIOUR_MODE = {
     Behaviour.SETPOINT: _px4_mode(6),
     Behaviour.LAND: _px4_mode(4, 6),
     Behaviour.RTL: _px4_mode(4, 5),
+    Behaviour.MISSION: _px4_mode(4, 4),
 }
 
 ARDUPILOT_MODE_NAMES = {
@@ -215,6 +220,7 @@ ARDUPILOT_MODE_NAMES = {
 ARDUPILOT_MODES = {
     0: Behaviour.IDLE,
     2: Behaviour.IDLE,
+    3: Behaviour.MISSION,
     4: Behaviour.SETPOINT,
     5: Behaviour.HOLD,
     6: Behaviour.RTL,
@@ -230,6 +236,7 @@ ARDUPILOT_BEHAVIOUR_MODE = {
     Behaviour.SETPOINT: 4,
     Behaviour.LAND: 9,
     Behaviour.RTL: 6,
+    Behaviour.MISSION: 3,
 }
 
 _ACTIONS = {"hold": Behaviour.HOLD, "land": Behaviour.LAND, "rtl": Behaviour.RTL}

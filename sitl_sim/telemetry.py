@@ -45,7 +45,10 @@ CAPABILITIES = (
     | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-)  # only what is implemented: no mission protocol (MISSION_INT) and no FTP yet
+    | _S.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # sitl_sim/missions.py
+    | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)  # only what is implemented (no MAVLink FTP)
 _FULL_MV = 16800  # 4S LiPo, full
 _EMPTY_MV = 13200
 _FLIGHT_TIME_S = 1800.0  # battery lasts half an hour of armed time
@@ -205,6 +208,8 @@ def build_message(
                 t_ms * 1000,
             )
         )
+    if name == "MISSION_CURRENT":
+        return enc.encode(_S.MAVLink_mission_current_message(ap.missions.current, len(ap.missions.mission())))
     if name == "GPS_GLOBAL_ORIGIN":
         o = ap.origins.origins[i]
         return enc.encode(

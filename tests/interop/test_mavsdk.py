@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 
+import numpy as np
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
@@ -195,3 +196,126 @@ async def test_mavsdk_goto_location_flies_there_and_holds(flavour: str) -> None:
             assert abs(now.position_ned_m[0] - start[0] - 15.0) < 0.6
             assert abs(now.position_ned_m[2] - start[2] + 3.0) < 0.6
             assert now.mode == ("AUTO.LOITER" if flavour == "px4" else "GUIDED")
+
+
+def _plan_point(home, north_m: float, east_m: float) -> tuple[float, float]:
+    return home.lat_deg + north_m / 111_320.0, home.lon_deg + east_m / 75_000.0
+
+
+async def test_mavsdk_mission_plugin_uploads_downloads_and_flies_a_px4_mission() -> None:
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+
+    port = free_udp_port()
+    cfg = SimConfig(vehicles=(VehicleConfig(1, "px4"),), ports=PortsConfig(base_port=port), speedup=SPEEDUP)
+    nan = float("nan")
+
+    def item(north_m: float, east_m: float, alt_m: float, action: object) -> MissionItem:
+        lat, lon = _plan_point(cfg.home, north_m, east_m)
+        return MissionItem(
+            lat,
+            lon,
+            alt_m,
+            nan,
+            True,
+            nan,
+            nan,
+            MissionItem.CameraAction.NONE,
+            nan,
+            nan,
+            1.0,
+            nan,
+            nan,
+            action,
+        )
+
+    fly = MissionItem.VehicleAction.NONE
+    plan = MissionPlan(
+        [
+            item(0.0, 0.0, 6.0, MissionItem.VehicleAction.TAKEOFF),
+            item(15.0, 0.0, 6.0, fly),
+            item(15.0, 7.5, 6.0, fly),
+            item(15.0, 7.5, 0.0, MissionItem.VehicleAction.LAND),
+        ]
+    )
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            mission = MissionAsync(system)
+            telemetry = TelemetryAsync(system)
+            await mission.upload_mission(plan)
+            back = await mission.download_mission()
+            assert len(back.mission_items) == 4
+            assert abs(back.mission_items[1].latitude_deg - plan.mission_items[1].latitude_deg) < 1e-6
+            assert await _first(telemetry.subscribe_health_all_ok(), bool, 10.0)
+            await ActionAsync(system).arm()
+            await mission.start_mission()
+            assert await _first(mission.subscribe_mission_progress(), lambda p: p.current == p.total, 60.0)
+            assert await _first(telemetry.subscribe_armed(), lambda a: not a, 30.0) is False
+            truth = sim.truth(1)
+            assert abs(truth.position_ned_m[0] - 15.0) < 0.6 and abs(truth.position_ned_m[1] - 7.5) < 0.6
+            assert truth.position_ned_m[2] == 0.0 and not truth.crashed
+
+
+async def test_mavsdk_mission_raw_flies_an_ardupilot_mission_with_home_at_item_zero() -> None:
+    # ArduPilot keeps home as item 0 (AP_Mission::read_cmd_from_storage returns home for index 0):
+    # MAVSDK 4.1's high-level Mission plugin neither sends a placeholder for it nor accepts the
+    # GLOBAL-frame home item on download, so for ArduPilot the raw plugin is the standard pattern,
+    # as it is for QGroundControl and MAVProxy (a placeholder at 0).
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
+
+    port = free_udp_port()
+    cfg = SimConfig(
+        vehicles=(VehicleConfig(1, "ardupilot"),), ports=PortsConfig(base_port=port), speedup=SPEEDUP
+    )
+    rel = 6  # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+    def raw(
+        seq: int, command: int, north_m: float, east_m: float, alt_m: float, frame: int = rel
+    ) -> MissionItem:
+        lat, lon = _plan_point(cfg.home, north_m, east_m)
+        return MissionItem(
+            seq,
+            frame,
+            command,
+            int(seq == 1),
+            1,
+            0.0,
+            0.0,
+            0.0,
+            float("nan"),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            alt_m,
+            0,
+        )
+
+    items = [
+        raw(0, 16, 0.0, 0.0, 0.0, frame=0),
+        raw(1, 22, 0.0, 0.0, 6.0),
+        raw(2, 16, 12.0, -6.0, 6.0),
+        raw(3, 20, 0.0, 0.0, 0.0),
+    ]
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            mission = MissionRawAsync(system)
+            telemetry = TelemetryAsync(system)
+            await mission.upload_mission(items)
+            back = await mission.download_mission()
+            assert [b.command for b in back] == [16, 22, 16, 20]
+            assert (back[0].x, back[0].y) == (round(cfg.home.lat_deg * 1e7), round(cfg.home.lon_deg * 1e7))
+            assert back[2].x == items[2].x and back[2].y == items[2].y
+            assert await _first(telemetry.subscribe_health_all_ok(), bool, 10.0)
+            await ActionAsync(system).arm()
+            await mission.start_mission()
+            assert await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 5.0, 30.0)
+            assert await _first(telemetry.subscribe_armed(), lambda a: not a, 60.0) is False
+            truth = sim.truth(1)
+            assert np.hypot(truth.position_ned_m[0], truth.position_ned_m[1]) < 0.6  # RTL: landed at home
+            assert truth.position_ned_m[2] == 0.0 and not truth.crashed

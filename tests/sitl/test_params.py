@@ -31,7 +31,9 @@ async def test_px4_set_is_stored_answered_at_its_index_and_read_back(make_sim: F
     sim, client = await make_sim(config(vehicles=2, flavour="px4"))
     p2 = sim.vehicle_ports[1]
     client.send(mavlink.MAVLink_param_request_list_message(2, 1), port=p2)
-    await sim.advance(0.2)
+    count = len(sim.by_system_id[2].params)
+    # the list goes out in one step; the last datagram reaches the client's socket a moment later
+    assert await sim.wait_until(lambda: len(client.of_type("PARAM_VALUE", 2)) >= count, 1.0)
     listed = {m.param_id: m for m in client.of_type("PARAM_VALUE", 2)}
     assert {"MAV_SYS_ID", "COM_OF_LOSS_T", "MIS_TAKEOFF_ALT", "MPC_LAND_SPEED"} <= set(listed)
     assert len(listed) == listed["MAV_SYS_ID"].param_count
