@@ -507,6 +507,7 @@ class Autopilot:
             return ACCEPTED
         if behaviour is Behaviour.SETPOINT and self.profile.setpoint_stream_required:
             streamed = self.now_s - self.stream_start_s
+            # PX4 OffboardChecks::checkAndReport: a setpoint younger than COM_OF_LOSS_T suffices.
             if not self._stream_fresh() or streamed < self.profile.offboard_stream_s:
                 self.statustext("Switching to Offboard denied: no setpoints", mavlink.MAV_SEVERITY_WARNING)
                 return TEMPORARILY_REJECTED

@@ -100,7 +100,10 @@ class FailsafeConfig:
 
     px4_offboard_loss_s: float = 1.0  # COM_OF_LOSS_T
     px4_offboard_loss_action: str = "land"  # COM_OBL_RC_ACT (PX4's own default: 0 Position)
-    px4_offboard_stream_s: float = 1.0  # setpoints needed before OFFBOARD is accepted
+    # Setpoints streamed for this long before OFFBOARD is accepted. PX4 itself needs one fresh
+    # setpoint (younger than COM_OF_LOSS_T: OffboardChecks::checkAndReport), i.e. 0 here; more
+    # emulates a stricter companion-computer policy.
+    px4_offboard_stream_s: float = 0.0
     # PX4 data link loss: no MAV_TYPE_GCS heartbeat for COM_DL_LOSS_T (an int32, seconds)
     # -> NAV_DLL_ACT, after COM_FAIL_ACT_T in Hold; COM_DLL_EXCEPT lists exempt modes.
     px4_dl_loss_s: int = 10  # COM_DL_LOSS_T

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
@@ -66,15 +66,10 @@ async def test_mavsdk_arms_takes_off_flies_offboard_lands_and_disarms(flavour: s
             assert await _first(telemetry.subscribe_in_air(), bool, 5.0)
 
             north_before = sim.truth(1).position_ned_m[0]
+            # MAVSDK's standard pattern: one setpoint, then start (PX4 needs one younger than
+            # COM_OF_LOSS_T; MAVSDK keeps streaming it at 20 Hz from then on).
             await offboard.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
-            # PX4 wants setpoints streaming before OFFBOARD; MAVSDK streams them at 20 Hz.
-            await asyncio.sleep(1.5 / SPEEDUP)
-            for _attempt in range(5):
-                try:
-                    await offboard.start()
-                    break
-                except OffboardError:
-                    await asyncio.sleep(0.5 / SPEEDUP)
+            await offboard.start()
             assert await offboard.is_active()
             vel = await _first(telemetry.subscribe_velocity_ned(), lambda v: v.north_m_s > 1.8, 10.0)
             assert abs(vel.east_m_s) < 0.1 and abs(vel.down_m_s) < 0.2

@@ -30,15 +30,33 @@ async def test_ardupilot_heartbeat_identity_and_boot_mode(make_sim: Factory) -> 
     assert (hb.autopilot, hb.type, hb.custom_mode) == (3, 2, 0)  # STABILIZE
 
 
-async def test_px4_offboard_needs_a_setpoint_stream_first(make_sim: Factory) -> None:
+async def test_px4_offboard_needs_one_setpoint_younger_than_com_of_loss_t(make_sim: Factory) -> None:
+    # PX4 OffboardChecks::checkAndReport: the offboard signal is there while the last setpoint
+    # is younger than COM_OF_LOSS_T (1 s); one is enough, none or a stale one is not.
     sim, client = await make_sim(flavour="px4")
     assert await client.command_ack(sim, 1, 176, 1, 6, 0) == TEMP_REJECTED
+    client.velocity(1, 0, 0, 0)  # a single setpoint
+    await sim.advance(0.1)
+    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == ACCEPTED
+    assert sim.truth(1).custom_mode == PX4_OFFBOARD
+    assert await client.command_ack(sim, 1, 176, 1, 4, 3) == ACCEPTED  # back to AUTO.LOITER
+    await sim.advance(1.2)  # the setpoint is now older than COM_OF_LOSS_T
+    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == TEMP_REJECTED
+
+
+async def test_a_stricter_stream_requirement_can_be_configured(make_sim: Factory) -> None:
+    from dataclasses import replace
+
+    from sitl_sim.config import FailsafeConfig
+    from tests.sitl.conftest import config
+
+    sim, client = await make_sim(
+        config(flavour="px4", failsafe=replace(FailsafeConfig(), px4_offboard_stream_s=1.0))
+    )
     await stream_velocity(sim, client, 1, (0, 0, 0), 0.4)
-    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == TEMP_REJECTED  # not yet ~1 s
+    assert await client.command_ack(sim, 1, 176, 1, 6, 0) == TEMP_REJECTED  # streamed 0.4 s of 1 s
     await stream_velocity(sim, client, 1, (0, 0, 0), 0.8)
     assert await client.command_ack(sim, 1, 176, 1, 6, 0) == ACCEPTED
-    await sim.advance(1.1)
-    assert client.last("HEARTBEAT", 1).custom_mode == PX4_OFFBOARD
 
 
 async def test_px4_mode_numbers_land_rtl_hold(make_sim: Factory) -> None:
