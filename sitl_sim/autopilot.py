@@ -27,6 +27,7 @@ from sitl_sim.fleet import Fleet
 from sitl_sim.missions import DO_CHANGE_SPEED, GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
 from sitl_sim.origins import Origins
 from sitl_sim.params import ParamStore, parse_param_id
+from sitl_sim.setpoints import Decision, Setpoint, decode_global, decode_local
 
 __all__ = ["STREAM_DEFAULTS_HZ", "Autopilot", "LandedState"]
 
@@ -48,7 +49,6 @@ _MISSION_MESSAGES = ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQ
                      "MISSION_ACK")  # fmt: skip
 MISSION_ACCEPTANCE_M = 2.0  # PX4 NAV_ACC_RAD and ArduPilot WPNAV_RADIUS defaults, when param2 gives none
 FORCE_MAGIC = 21196  # ARM_DISARM param2 that forces (dis)arming, as in PX4 and ArduPilot
-MAX_SPEED_M_S = 100.0  # setpoints beyond this are absurd for a quadcopter: rejected
 MAX_RANGE_M = 100_000.0
 
 
@@ -124,13 +124,6 @@ def default_rates_hz(config: SimConfig) -> FloatArray:
     return np.array(out)
 
 
-def _used(type_mask: int, pos: FloatArray, vel: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Zero the fields type_mask says to ignore, so garbage there cannot leak into transforms."""
-    use_pos = np.array([not type_mask & (1 << k) for k in range(3)])
-    use_vel = np.array([not type_mask & (1 << (3 + k)) for k in range(3)])
-    return np.where(use_pos, pos, 0.0), np.where(use_vel, vel, 0.0)
-
-
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -174,11 +167,7 @@ class Autopilot:
         self.crash_reported = False
         self.battery_used_s = 0.0
         self.rtl_down = 0.0
-        self.sp_use_pos = np.zeros(3, dtype=bool)
-        self.sp_use_vel = np.zeros(3, dtype=bool)
-        self.sp_pos = np.zeros(3)
-        self.sp_vel = np.zeros(3)
-        self.sp_yaw: float | None = None
+        self.setpoint: Setpoint | None = None  # the last one taken
         # Setpoint stream bookkeeping (PX4 wants a stream before OFFBOARD, both time out).
         self.last_setpoint_s = -math.inf
         self.stream_start_s = -math.inf
@@ -880,117 +869,77 @@ class Autopilot:
 
     # ------------------------------------------------------------------ setpoints
     def _on_setpoint_local(self, msg: Any) -> None:
-        if msg.target_system != self.system_id:
-            return  # addressed to someone else (or broadcast, which PX4 ignores for setpoints)
-        raw_pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
-        raw_vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
-        pos, vel = _used(msg.type_mask, raw_pos, raw_vel)
-        frame = msg.coordinate_frame
-        i = self.index
-        yaw = float(self.fleet.yaw_rad[i])
-        c, s = math.cos(yaw), math.sin(yaw)
-        body = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        if frame == mavlink.MAV_FRAME_LOCAL_NED:
-            world_pos = self.origins.world_from_local(i, pos)
-            world_vel = self.origins.world_velocity_from_local(i, vel)
-        elif frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
-            world_pos = self.position + pos
-            world_vel = self.origins.world_velocity_from_local(i, vel)
-        elif frame == mavlink.MAV_FRAME_BODY_NED:
-            world_pos = self.origins.world_from_local(i, pos)
-            world_vel = body @ vel
-        elif frame == mavlink.MAV_FRAME_BODY_OFFSET_NED:
-            world_pos = self.position + body @ pos
-            world_vel = body @ vel
-        else:
-            self.rejected_setpoints += 1
+        if not self._setpoint_for_me(msg):
             return
-        self._take_setpoint(msg.type_mask, raw_pos, raw_vel, world_pos, world_vel, msg.yaw)
+        i, o = self.index, self.origins
+        self._take_setpoint(decode_local(
+            self.params.px4, msg, self.position, float(self.fleet.yaw_rad[i]),
+            lambda p: o.world_from_local(i, p), lambda v: o.world_velocity_from_local(i, v),
+        ))  # fmt: skip
 
     def _on_setpoint_global(self, msg: Any) -> None:
-        if msg.target_system != self.system_id:
+        if not self._setpoint_for_me(msg):
             return
-        lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt)
-        raw_vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
-        _, vel = _used(msg.type_mask, np.zeros(3), raw_vel)
-        frame = msg.coordinate_frame
-        if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
-            alt_amsl = alt
-        elif frame in (
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-            mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-            mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-        ):
-            alt_amsl = alt + self._home_alt_amsl_m()
-        else:
-            self.rejected_setpoints += 1
-            return
-        pos_ok = _finite(alt) and -90 <= lat <= 90 and -180 <= lon <= 180
-        world_pos = self.origins.world_from_geodetic(lat, lon, alt_amsl) if pos_ok else np.full(3, np.nan)
-        self._take_setpoint(msg.type_mask, world_pos, raw_vel, world_pos, vel, msg.yaw)
+        self._take_setpoint(decode_global(
+            self.params.px4, msg, self.position, float(self.fleet.yaw_rad[self.index]),
+            self.origins.world_from_geodetic, self._home_alt_amsl_m(),
+        ))  # fmt: skip
 
-    def _take_setpoint(
-        self,
-        type_mask: int,
-        raw_pos: FloatArray,
-        raw_vel: FloatArray,
-        world_pos: FloatArray,
-        world_vel: FloatArray,
-        yaw: float,
-    ) -> None:
-        use_pos = np.array([not type_mask & (1 << k) for k in range(3)])
-        use_vel = np.array([not type_mask & (1 << (3 + k)) for k in range(3)])
-        if not (use_pos.any() or use_vel.any()):
+    def _setpoint_for_me(self, msg: Any) -> bool:
+        """Addressed here or broadcast (both autopilots); ArduPilot ignores setpoints outside GUIDED."""
+        if not self._addressed(msg.target_system, msg.target_component):
+            return False
+        return self.params.px4 or self.behaviour is Behaviour.SETPOINT
+
+    def _take_setpoint(self, decision: Decision) -> None:
+        sp = decision.setpoint
+        if sp is None:
             self.rejected_setpoints += 1
-            return
-        # Reject NaN/inf or absurd values in any field that is used.
-        if use_vel.any() and (
-            not np.all(np.isfinite(raw_vel[use_vel])) or np.any(np.abs(raw_vel[use_vel]) > MAX_SPEED_M_S)
-        ):
-            self.rejected_setpoints += 1
-            return
-        if use_pos.any() and (
-            not np.all(np.isfinite(raw_pos[use_pos]))
-            or not np.all(np.isfinite(world_pos))
-            or np.any(np.abs(world_pos - self.position) > MAX_RANGE_M)
-        ):
-            self.rejected_setpoints += 1
-            return
-        use_yaw = not type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-        if use_yaw and not (math.isfinite(yaw) and abs(yaw) <= 4 * math.pi):
-            self.rejected_setpoints += 1
+            if decision.stop and self.behaviour is Behaviour.SETPOINT:
+                self._stand_still()  # ArduPilot: mode_guided.init(true)
             return
         if self.now_s - self.last_setpoint_s > self.profile.setpoint_timeout_s:
             self.stream_start_s = self.now_s
         self.last_setpoint_s = self.now_s
-        self.sp_use_pos = use_pos
-        self.sp_use_vel = use_vel
-        self.sp_pos = np.where(use_pos, world_pos, 0.0)
-        self.sp_vel = np.where(use_vel, world_vel, 0.0)
-        self.sp_yaw = float(yaw) if use_yaw else None
-        self.setpoint_is_velocity = bool(use_vel.any() and not use_pos.any())
+        self.setpoint = sp
+        self.setpoint_is_velocity = bool(np.isfinite(sp.vel).any() or np.isfinite(sp.acc).any())
         if self.behaviour is Behaviour.SETPOINT:
             self.setpoint_timed_out = False
             self._apply_setpoint()
 
+    def _stand_still(self) -> None:
+        """Brake to a standstill (a zero-velocity target, altitude held), heading as it is."""
+        i = self.index
+        f = self.fleet
+        f.hold_here(i)  # (also ends any acceleration, yaw target or yaw rate)
+        f.target_mask[i, :2] = 0.0
+
     def _apply_setpoint(self) -> None:
-        if not self.armed:
+        if not self.armed or self.setpoint is None:
             return
         if self.profile.setpoints_need_airborne and self.landed_state == LandedState.ON_GROUND:
             return
         i = self.index
         f = self.fleet
-        neither = ~self.sp_use_pos & ~self.sp_use_vel
-        # Axes with neither a position nor a velocity hold where they are.
-        f.target_ned_m[i] = np.where(self.sp_use_pos, self.sp_pos, self.position)
-        f.target_mask[i] = (self.sp_use_pos | neither).astype(np.float64)
-        f.velocity_ff_ned_m_s[i] = self.sp_vel
+        sp = self.setpoint
+        use_pos, use_vel, use_acc = np.isfinite(sp.pos), np.isfinite(sp.vel), np.isfinite(sp.acc)
+        # Axes with no position, velocity or acceleration hold where they are; an acceleration
+        # alone drives the velocity on from what it is now.
+        neither = ~use_pos & ~use_vel & ~use_acc
+        f.target_ned_m[i] = np.where(use_pos, sp.pos, self.position)
+        f.target_mask[i] = (use_pos | neither).astype(np.float64)
+        # An axis already driven by an acceleration goes on from its velocity target; one newly
+        # driven starts from the velocity the vehicle has.
+        accelerating = np.isfinite(f.acceleration_ned_m_s2[i])
+        start = np.where(accelerating, f.velocity_ff_ned_m_s[i], f.velocity_ned_m_s[i])
+        f.velocity_ff_ned_m_s[i] = np.where(use_vel, sp.vel, np.where(use_acc, start, 0.0))
+        f.acceleration_ned_m_s2[i] = np.where(use_acc & ~use_vel, sp.acc, np.nan)
         # Setpoints may ask for more than the cruise speed, up to the airframe limit.
         f.horizontal_limit_m_s[i] = self.config.max_speed_m_s
         f.vertical_limit_m_s[i] = self.config.max_speed_m_s
-        if self.sp_yaw is not None:
-            f.yaw_rad[i] = self.sp_yaw
+        f.yaw_target_rad[i] = np.nan if sp.yaw is None else sp.yaw
+        f.yaw_rate_rad_s[i] = np.nan if sp.yaw_rate is None else sp.yaw_rate
+        f.yaw_rate_limit_rad_s[i] = math.radians(self.profile.yaw_rate_limit_deg_s)
 
     # ------------------------------------------------------------------ time
     def tick(self, now_s: float) -> None:

@@ -61,6 +61,10 @@ class Profile:
     takeoff_in_air_result: int  # ... and while already flying
     flight_sw_version: int  # AUTOPILOT_VERSION.flight_sw_version (major.minor.patch.type)
     param_bytewise: bool  # integer parameters as raw bits (PX4) or cast to float (ArduPilot)
+    # The fastest yaw a setpoint gets: PX4 MC_YAWRATE_MAX (200 deg/s, AttitudeControl::update;
+    # MPC_YAWRAUTO_MAX is for auto tasks, not offboard); ArduPilot ATC_SLEW_YAW (6000 cdeg/s,
+    # AC_AttitudeControl::input_thrust_vector_rate_heading).
+    yaw_rate_limit_deg_s: float
     # Ground-station loss (PX4 data link loss, ArduPilot GCS failsafe). Which heartbeats
     # count: None = any MAV_TYPE_GCS heartbeat (PX4), else only this system id's (ArduPilot
     # SYSID_MYGCS). Lost after gcs_loss_s without one, if one was ever heard.
@@ -265,6 +269,7 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             takeoff_in_air_result=0,  # ACCEPTED
             flight_sw_version=(1 << 24) | (15 << 16) | 255,  # 1.15.0 release
             param_bytewise=True,
+            yaw_rate_limit_deg_s=200.0,
             gcs_system_id=None,
             gcs_loss_s=float(failsafe.px4_dl_loss_s),
             gcs_loss_action=_GCS_LOSS_ACTIONS[failsafe.px4_dl_loss_action],
@@ -296,6 +301,7 @@ def make_profile(flavour: str, failsafe: FailsafeConfig) -> Profile:
             takeoff_in_air_result=2,  # DENIED
             flight_sw_version=(4 << 24) | (5 << 16) | 255,  # 4.5.0 release
             param_bytewise=False,
+            yaw_rate_limit_deg_s=60.0,
             gcs_system_id=failsafe.ardupilot_gcs_system_id,
             gcs_loss_s=failsafe.ardupilot_gcs_timeout_s,
             gcs_loss_action=_GCS_LOSS_ACTIONS[failsafe.ardupilot_gcs_failsafe],

@@ -471,6 +471,7 @@ class Simulator:
             ap.tick(now)
             if ap.armed:
                 ap.battery_used_s += self.dt_s
+        f.advance(self.dt_s)
         cmd = f.command()
         wind = np.asarray(self.config.wind_ned_m_s, dtype=np.float64)
         if self.config.wind_gust_std_m_s > 0:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_sim.config import PortsConfig, SimConfig, VehicleConfig
@@ -16,19 +17,26 @@ async def _guided(sim, client, target: int = 1, port: int | None = None) -> None
     await fly_up(sim, client, target, port=port)
 
 
-async def test_setpoints_for_another_system_are_ignored(make_sim: Factory) -> None:
-    sim, client = await make_sim(flavour="ardupilot", vehicles=2)
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_setpoints_for_another_system_are_ignored_broadcast_ones_taken(
+    make_sim: Factory, flavour: str
+) -> None:
+    # PX4 mavlink_receiver.cpp and ArduPilot MAVLink_routing::check_and_forward: a setpoint is
+    # for this vehicle when target_system is its own or 0 (broadcast), likewise the component.
+    sim, client = await make_sim(flavour=flavour, vehicles=2)
     port1 = sim.vehicle_ports[0]
     await _guided(sim, client, 1, port1)
+    if flavour == "px4":
+        await stream_velocity(sim, client, 1, (0.0, 0.0, 0.0), 0.3, port=port1)
+        assert await client.command_ack(sim, 1, 176, 1, 6, 0, port=port1) == 0  # OFFBOARD
     before = sim.truth(1).position_ned_m
-    # On vehicle 1's own link, but addressed to system 2 (and to broadcast 0).
-    for _ in range(20):
+    for _ in range(20):  # on vehicle 1's own link, but addressed to system 2
         client.velocity(2, 3.0, 0.0, 0.0, port=port1)
-        client.velocity(0, 3.0, 0.0, 0.0, port=port1)
+        client.velocity(1, 0.0, 0.0, 0.0, port=port1)  # (PX4 keeps its offboard signal)
         await sim.advance(0.1)
     after = sim.truth(1).position_ned_m
     assert np.linalg.norm(np.subtract(after, before)) < 0.2
-    await stream_velocity(sim, client, 1, (3.0, 0.0, 0.0), 2.0, port=port1)
+    await stream_velocity(sim, client, 0, (3.0, 0.0, 0.0), 2.0, port=port1)  # broadcast
     assert sim.truth(1).position_ned_m[0] - after[0] > 3.0
 
 
@@ -61,7 +69,10 @@ async def test_body_frame_velocity_follows_yaw(make_sim: Factory) -> None:
             0, 1, 1, 1, 0x09C7, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0, 0, math.pi / 2, 0
         )
     )
-    await sim.advance(0.2)
+    await sim.advance(1.0)  # ArduPilot turns at most ATC_SLEW_YAW = 60 deg/s: 90 deg take 1.5 s
+    assert 45.0 < math.degrees(sim.fleet.yaw_rad[0]) < 75.0
+    await sim.advance(1.0)
+    assert abs(math.degrees(sim.fleet.yaw_rad[0]) - 90.0) < 0.1
     for _ in range(20):
         client.velocity(1, 2.0, 0.0, 0.0, frame=mavlink.MAV_FRAME_BODY_NED)
         await sim.advance(0.1)
