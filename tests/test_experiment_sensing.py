@@ -363,8 +363,8 @@ def test_guard_engages_each_drone_once_clear(monkeypatch: pytest.MonkeyPatch) ->
     seen: list[tuple[np.ndarray, np.ndarray]] = []
     call = ep._GuardStep.__call__
 
-    def spy(self: Any, live: Any, obs: Any, predicted: Any, command: Any, active: Any) -> Any:
-        out = call(self, live, obs, predicted, command, active)
+    def spy(self: Any, live: Any, obs: Any, predicted: Any, command: Any, active: Any, *rest: Any) -> Any:
+        out = call(self, live, obs, predicted, command, active, *rest)
         seen.append((self.engaged[live][0].copy(), active[0].copy()))
         return out
 

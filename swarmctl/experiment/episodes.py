@@ -44,7 +44,7 @@ from swarmctl.experiment.sensing import CommandLink, Observation, ObservedSwarm,
 from swarmctl.experiment.spec import ExperimentSpec
 from swarmctl.flocking import RULES, FlockOutput, Scheme, compute
 from swarmctl.guard import GuardParams, GuardState, guard
-from swarmctl.sim.dynamics import DynamicsBackend, KinematicState, make_dynamics
+from swarmctl.sim.dynamics import DynamicsBackend, KinematicState, MulticopterDynamics, make_dynamics
 from swarmctl.sim.world import ObstacleField, WorldEdges, arrivals, drone_collisions
 from swarmctl.trace import Trace
 
@@ -57,7 +57,6 @@ _FAR = 1.0e9  # padding for absent obstacle points: beyond every range, finite w
 _EPISODE_GAP = 1.0e7  # third-axis spacing that keeps episodes apart in the shared tree
 _PARK = 1.0e9  # the guard's parking spacing for drones that are not flying
 # The guard's view of the engine's models (docs/experiments.md, "The guard in the loop"):
-GUARD_NOISE_SIGMAS = 3.0  # position noise counted as this many sigma of its per-axis std
 GUARD_OUTLINE_SPACING = 0.25  # guard points along exact shapes, as a fraction of min separation
 _BRAKE_SHARE = 1.0 / math.sqrt(2.0)  # of max_decel the guard's barrier brakes with (swarmctl.guard)
 
@@ -171,7 +170,10 @@ def _backend(spec: ExperimentSpec, scheme: Scheme) -> tuple[DynamicsBackend, boo
     dyn = spec.dynamics
     if dyn.backend == "multicopter":
         backend = make_dynamics(
-            "multicopter", time_constant_s=dyn.time_constant_s, max_accel_m_s2=dyn.max_accel_m_s2
+            "multicopter",
+            time_constant_s=dyn.time_constant_s,
+            max_accel_m_s2=dyn.max_accel_m_s2,
+            wind_rejection_s=dyn.wind_rejection_s,
         )
         return backend, False
     order = spec.procedure.order
@@ -207,11 +209,13 @@ class _GuardStep:
     (latency + jitter, when commands cross the link) + one update + the multicopter's
     velocity time constant, unless ``guard.delay_s`` says otherwise.
 
-    Position noise counts as ``GUARD_NOISE_SIGMAS`` x its sigma (one sigma per axis
-    leaves a drone's 2-D error beyond it 61% of the time). With a wind the guard works
-    in ground velocities, as the drones fly them (command + wind, no wind rejection):
-    it is given command + wind and the drone command + wind's inverse back, so a brake
-    it commands is a brake over ground. With crashes against exact shapes
+    Position noise counts as ``guard.noise_sigmas`` (k) x its sigma: a drone's 2-D error
+    exceeds k sigma with probability exp(-k^2/2) (61% at k = 1, 1.1% at 3, 4e-6 at 5).
+    With a wind the guard works in ground velocities, as the drones fly them: it is
+    given command + the wind the drones' next step adds (the wind, or with
+    ``dynamics.wind_rejection_s`` what their velocity loops have not yet taken out) and
+    the drone gets the result minus that back, so a brake it commands is a brake over
+    ground. With crashes against exact shapes
     (``collide_with: shapes``) the guard keeps its distance from points along the
     shapes' outlines, its minimum separation raised so that it covers the outline
     between two points (``_guard_points``).
@@ -220,6 +224,8 @@ class _GuardStep:
     guard's margin and its closing speed towards each fits in its half of the gap
     (``_engage``; at the first update the drones sit at their known starts, so only
     the position error counts); until then the guard sees it as a moving obstacle.
+    With ``guard.engage: at_start`` every drone is guarded from the guard's first update
+    (at rest there, when the guard starts with the episode), whatever its margins.
     In a scenario that starts its drone-drone crash checks later
     (``drone_collisions_from_frame`` > 0, a grace period for the random starts to
     spread out), every flying drone is guarded from that frame on, whatever its state.
@@ -257,10 +263,7 @@ class _GuardStep:
             max_speed_m_s=spec.flocking.max_speed + float(np.hypot(*dyn.wind)),
             hysteresis_m=g.hysteresis_m,
         )
-        self.sigma = GUARD_NOISE_SIGMAS * spec.sensing.gps_noise_m if spec.sensing.enabled else 0.0
-        wind = np.zeros(shape[-1])
-        wind[:2] = dyn.wind
-        self.wind: FloatArray | None = wind if np.any(wind != 0.0) else None
+        self.sigma = g.noise_sigmas * spec.sensing.gps_noise_m if spec.sensing.enabled else 0.0
         self.state = GuardState()
         b, n, _ = shape
         self.shape = shape
@@ -269,6 +272,8 @@ class _GuardStep:
         # drone-drone crashes: from its first check on, every flying drone is guarded.
         grace = spec.procedure.drone_collisions_from_frame
         self.take_all_from = grace if grace > 0 else None
+        # engage: at_start: every drone is guarded from the guard's first update on.
+        self.take_all_at_start = g.engage == "at_start"
         self.frame = 0  # set by the episode loop before each call
         self.calls = 0
         # Parking places for drones not flying: far from everything and from each other.
@@ -295,8 +300,14 @@ class _GuardStep:
         predicted: FloatArray,
         command: FloatArray,
         active: BoolArray,
+        wind: FloatArray | None = None,
     ) -> tuple[FloatArray, NDArray[np.int64]]:
-        """(guarded commands, interventions per episode) for the live rows."""
+        """(guarded commands, interventions per episode) for the live rows.
+
+        ``wind``: what the drones' next step adds to their commands over ground (the
+        wind, or with wind rejection what the velocity loop has not yet taken out),
+        broadcastable to ``command``; None for none.
+        """
         speed = np.sqrt(np.einsum("...d,...d->...", obs.velocity, obs.velocity))
         age = obs.age_s
         a = self.params.max_decel_m_s2
@@ -308,11 +319,13 @@ class _GuardStep:
         vel = np.zeros(self.shape)
         vel[live] = np.where(where, obs.velocity, 0.0)
         cmd = np.zeros(self.shape)
-        # Over ground: the drone flies command + wind.
-        cmd[live] = command if self.wind is None else np.where(where, command + self.wind, 0.0)
+        # Over ground: the drone flies command + the wind its velocity loop has not taken out.
+        cmd[live] = command if wind is None else np.where(where, command + wind, 0.0)
         uncertainty = np.zeros((b, n))
         uncertainty[live] = np.where(active, unc, 0.0)
-        if self.calls == 0 and self.frame == 1:
+        if self.calls == 0 and self.take_all_at_start:
+            self.engaged[live] |= active
+        elif self.calls == 0 and self.frame == 1:
             # The first update: every drone sits at its start, known to the controller, and
             # no command has reached it yet; only its position error is uncertain.
             self._engage(live, predicted, obs.velocity, speed, np.full_like(unc, self.sigma), active)
@@ -337,9 +350,9 @@ class _GuardStep:
         )
         changed = np.asarray(result.intervened, dtype=bool)[live] & active
         out: FloatArray = np.where(where, result.velocity[live][..., :d], 0.0)
-        if self.wind is not None:
+        if wind is not None:
             # Back to the air mass; an unchanged command is the law's, bit for bit.
-            out = np.where(changed[..., None], out - self.wind, np.where(where, command, 0.0))
+            out = np.where(changed[..., None], out - wind, np.where(where, command, 0.0))
         count: NDArray[np.int64] = changed.sum(axis=1)
         return out, count
 
@@ -443,6 +456,7 @@ def run_episodes(
     target = np.asarray(spec.target, dtype=np.float64)
     wind = np.asarray(spec.dynamics.wind, dtype=np.float64)
     wind_arg = wind if np.any(wind != 0.0) else None
+    rejects_wind = wind_arg is not None and spec.dynamics.wind_rejection_s > 0.0
     cap = proc.frame_cap(scheme)
     cd = proc.collision_distance
 
@@ -545,7 +559,14 @@ def run_episodes(
                 if guard_step is not None and frame >= guard_from:
                     predicted = _GuardStep.predict(obs)
                     guard_step.frame = frame
-                    command, count = guard_step(live, obs, predicted, command, active)
+                    ground_wind = wind_arg
+                    if rejects_wind:
+                        assert isinstance(backend, MulticopterDynamics)
+                        ground_wind = backend.unrejected_wind(state, wind_arg, dt)[0]
+                    if ground_wind is not None and ground_wind.shape[-1] != command.shape[-1]:
+                        ground_wind = np.pad(ground_wind, [(0, 0)] * (ground_wind.ndim - 1)
+                                             + [(0, command.shape[-1] - ground_wind.shape[-1])])  # fmt: skip
+                    command, count = guard_step(live, obs, predicted, command, active, ground_wind)
                     interventions[live] += count
                 if command_link is not None:
                     command = command_link.send(updates, command)
@@ -577,7 +598,7 @@ def run_episodes(
                             weights[r][trace_row, i] = out.weights[r][trace_row, i]
                             vectors[r][trace_row, i] = out.vectors[r][trace_row, i]
             pos_e, vel_e = edges.apply(state.position, state.velocity)
-            state = KinematicState(pos_e, vel_e)
+            state = KinematicState(pos_e, vel_e, state.wind_rejected)
             updates += 1
             if recorder is not None and trace_row is not None:
                 recorder.record(
@@ -636,7 +657,7 @@ def run_episodes(
                 on_finished(int(done.sum()))
             keep = np.flatnonzero(~done)
             live = live[keep]
-            state = KinematicState(state.position[keep], state.velocity[keep])
+            state = state.take(keep)
             active = active[keep]
             if cands is not None:
                 cands.keep(keep)

@@ -11,11 +11,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmctl.errors import MissionError
 from swarmctl.experiment.spec import ExperimentSpec, LayoutSpec, place_shape
 from swarmctl.obstacles import Diamond, PointSet, Shape, parse_obstacles
 from swarmctl.sim.world import ObstacleField, paper_layout, random_starts
 
-__all__ = ["episode_rngs", "episode_setup", "make_layout"]
+__all__ = ["episode_rngs", "episode_setup", "make_layout", "spaced_starts"]
+
+START_DRAWS_PER_DRONE = 10_000  # candidate starts drawn per drone before a spacing is given up
+_BLOCK = 64  # candidates drawn at a time
 
 
 def episode_rngs(seed: int, episode: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -55,8 +59,52 @@ def make_layout(spec: LayoutSpec, rng: np.random.Generator) -> ObstacleField:
     return ObstacleField.from_shapes(shapes, spacing=spec.spacing, collide_with=spec.collide_with)
 
 
+def spaced_starts(
+    rng: np.random.Generator,
+    count: int,
+    region: tuple[float, float, float, float],
+    spacing: float,
+    episode: int | None = None,
+) -> NDArray[np.float64]:
+    """``count`` starts in the box, every two at least ``spacing`` apart; (count, 2).
+
+    Rejection sampling (dart throwing): drone after drone, candidates uniform in the
+    box, the first one at least ``spacing`` from every start placed so far is kept.
+    Deterministic in ``rng``. MissionError naming ``swarm.start_min_spacing_m`` if a
+    drone finds no place in ``START_DRAWS_PER_DRONE`` candidates.
+    """
+    x0, y0, x1, y1 = region
+    out = np.empty((count, 2))
+    placed = 0
+    s2 = spacing * spacing
+    while placed < count:
+        for _ in range(0, START_DRAWS_PER_DRONE, _BLOCK):
+            cand = np.column_stack([rng.uniform(x0, x1, size=_BLOCK), rng.uniform(y0, y1, size=_BLOCK)])
+            d = cand[:, None, :] - out[None, :placed, :]
+            ok = np.flatnonzero(np.einsum("kjd,kjd->kj", d, d).min(axis=1, initial=np.inf) >= s2)
+            if ok.size:
+                out[placed] = cand[ok[0]]
+                placed += 1
+                break
+        else:
+            where = "" if episode is None else f"episode {episode}: "
+            raise MissionError(
+                "swarm.start_min_spacing_m",
+                f"{where}found no place for drone {placed + 1} of {count} at least {spacing:g} from "
+                f"the others in {START_DRAWS_PER_DRONE} random draws; lower it or enlarge swarm.start_region",
+            )
+    return out
+
+
 def episode_setup(spec: ExperimentSpec, episode: int) -> tuple[NDArray[np.float64], ObstacleField]:
-    """(starts (N, 2), obstacle field) of episode ``episode`` of ``spec``."""
+    """(starts (N, 2), obstacle field) of episode ``episode`` of ``spec``.
+
+    With ``start_min_spacing`` > 0 the starts are drawn by :func:`spaced_starts` from
+    the same generator (uniform starts, bit for bit as before, without it).
+    """
     start_rng, layout_rng = episode_rngs(spec.seed, episode)
-    starts = random_starts(start_rng, spec.drones, spec.start_region)
+    if spec.start_min_spacing > 0.0:
+        starts = spaced_starts(start_rng, spec.drones, spec.start_region, spec.start_min_spacing, episode)
+    else:
+        starts = random_starts(start_rng, spec.drones, spec.start_region)
     return starts, make_layout(spec.layout, layout_rng)

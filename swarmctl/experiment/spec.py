@@ -11,6 +11,7 @@ Every validation failure is a MissionError naming the field, e.g.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -44,6 +45,7 @@ Generator = Literal["none", "paper", "random", "fixed"]
 UpdateMode = Literal["simultaneous", "sequential"]
 UpdateOrder = Literal["authors", "command_first", "move_first"]
 CappedPolicy = Literal["exclude", "include"]
+GuardEngage = Literal["when_clear", "at_start"]
 
 _PARAM_KEYS = tuple(
     f.name for f in dataclasses.fields(FlockParams) if f.name != "fixed_weights"
@@ -82,6 +84,7 @@ class DynamicsSpec:
     time_constant_s: float = 0.5
     max_accel_m_s2: float = 5.0
     wind: tuple[float, float] = (0.0, 0.0)
+    wind_rejection_s: float = 0.0  # multicopter: the velocity loop takes a steady wind out (0 = never)
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,8 @@ class GuardSpec:
     hysteresis_m: float = 0.5
     obstacles: bool = True
     from_frame: int = 0
+    noise_sigmas: float = 3.0  # the position noise the guard plans for, in sigmas of gps_noise_m
+    engage: GuardEngage = "when_clear"  # at_start: every drone guarded from the guard's first update
 
 
 @dataclass(frozen=True)
@@ -177,6 +182,7 @@ class ExperimentSpec:
     layout: LayoutSpec = field(default_factory=LayoutSpec)
     drones: int = 10
     start_region: tuple[float, float, float, float] = (30.0, 30.0, 200.0, 116.7)
+    start_min_spacing: float = 0.0  # least distance between two starts (0 = uniform starts)
     flocking_preset: Literal["paper", "authors_code"] = "paper"
     flocking: FlockParams = field(default_factory=FlockParams.paper)
     dynamics: DynamicsSpec = field(default_factory=DynamicsSpec)
@@ -339,7 +345,10 @@ def _dynamics(sec: Section | None) -> DynamicsSpec:
             "max_accel_m_s2", d.max_accel_m_s2, minimum=0.0, exclusive_minimum=True
         ),
         wind=_pair(sec, "wind", d.wind),
+        wind_rejection_s=sec.number("wind_rejection_s", d.wind_rejection_s, minimum=0.0, maximum=3600.0),
     )
+    if out.wind_rejection_s > 0.0 and out.backend != "multicopter":
+        sec.fail("wind_rejection_s", "only the multicopter backend has a velocity loop to reject wind")
     sec.finish()
     return out
 
@@ -413,9 +422,34 @@ def _guard(sec: Section | None) -> GuardSpec:
         hysteresis_m=sec.number("hysteresis_m", d.hysteresis_m, minimum=0.0),
         obstacles=sec.boolean("obstacles", d.obstacles),
         from_frame=sec.integer("from_frame", d.from_frame, minimum=0),
+        noise_sigmas=sec.number("noise_sigmas", d.noise_sigmas, minimum=0.0, maximum=100.0),
+        engage=sec.choice("engage", ("when_clear", "at_start"), d.engage),  # type: ignore[arg-type]
     )
     sec.finish()
     return out
+
+
+# Densest packing of discs in the plane (hexagonal): no layout of starts beats it.
+_HEX_DENSITY = math.pi / math.sqrt(12.0)
+
+
+def _check_spacing(
+    sec: Section, drones: int, region: tuple[float, float, float, float], spacing: float
+) -> None:
+    """Reject a start spacing no layout can meet: discs of radius spacing/2 around the
+    starts are disjoint and lie in the region grown by spacing/2, so their area is at
+    most the hexagonal density times that (the starts are drawn at random, so a spacing
+    near the bound can still fail at run time, naming the episode)."""
+    if spacing <= 0.0 or drones < 2:
+        return
+    w, h = region[2] - region[0], region[3] - region[1]
+    fits = _HEX_DENSITY * (w + spacing) * (h + spacing) / (math.pi * spacing**2 / 4.0)
+    if drones > fits:
+        sec.fail(
+            "start_min_spacing_m",
+            f"{drones} drones cannot start {spacing:g} apart in the start region "
+            f"{w:g} x {h:g} (at most about {math.floor(fits)} fit); lower it or enlarge swarm.start_region",
+        )
 
 
 def _check_degraded(
@@ -457,10 +491,12 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
         layout = _layout(world.section("obstacles"))
         world.finish()
     swarm = top.section("swarm")
-    drones, region = d.drones, d.start_region
+    drones, region, spacing = d.drones, d.start_region, d.start_min_spacing
     if swarm is not None:
         drones = swarm.integer("drones", drones, minimum=1, maximum=100_000)
         region = _box(swarm, "start_region", region)
+        spacing = swarm.number("start_min_spacing_m", spacing, minimum=0.0)
+        _check_spacing(swarm, drones, region, spacing)
         swarm.finish()
     preset, params = _flocking(top.section("flocking"))
     dynamics = _dynamics(top.section("dynamics"))
@@ -483,6 +519,7 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
         layout=layout,
         drones=drones,
         start_region=region,
+        start_min_spacing=spacing,
         flocking_preset=preset,  # type: ignore[arg-type]
         flocking=params,
         dynamics=dynamics,
@@ -579,7 +616,11 @@ def spec_to_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "arrival_radius": spec.arrival_radius,
             "obstacles": layout,
         },
-        "swarm": {"drones": spec.drones, "start_region": list(spec.start_region)},
+        "swarm": {
+            "drones": spec.drones,
+            "start_region": list(spec.start_region),
+            "start_min_spacing_m": spec.start_min_spacing,
+        },
         "flocking": flocking,
         "dynamics": {
             "backend": dyn.backend,
@@ -587,6 +628,7 @@ def spec_to_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "time_constant_s": dyn.time_constant_s,
             "max_accel_m_s2": dyn.max_accel_m_s2,
             "wind": list(dyn.wind),
+            "wind_rejection_s": dyn.wind_rejection_s,
         },
         "procedure": {
             "updates_per_frame": proc.updates_per_frame,

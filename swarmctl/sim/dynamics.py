@@ -13,7 +13,11 @@ vectorised over leading axes: ``position`` and ``velocity`` are (..., N, D), D =
 * ``multicopter``: first-order velocity tracking with time constant ``tau`` and an
   acceleration limit, SI units (m, m/s, m/s^2, s). The tracking is relative to the
   air mass: with a wind the ground velocity settles at command + wind (no wind
-  rejection, a deliberately pessimistic autopilot).
+  rejection, a deliberately pessimistic autopilot), unless ``wind_rejection_s`` > 0:
+  then the velocity loop's integrator takes the wind out with that time constant, as
+  the bundled SITL's does (``sitl_sim`` ``SimConfig.wind_rejection_s``, after PX4's
+  velocity-loop integrator), and a steady wind is rejected: the ground velocity
+  settles at the command. The integrator travels in ``KinematicState.wind_rejected``.
 
 Sequential (one vehicle after another) updates are done by the caller: compute one
 vehicle's command with the others' newest state and step with ``moving`` selecting
@@ -46,13 +50,25 @@ UpdateOrder = Literal["move_first", "command_first"]
 
 @dataclass
 class KinematicState:
-    """Positions and velocities of N vehicles, (..., N, D)."""
+    """Positions and velocities of N vehicles, (..., N, D).
+
+    ``wind_rejected``: the wind each vehicle's velocity loop has integrated away so far
+    ((..., N, D), or None for none yet), kept by a wind-rejecting multicopter.
+    """
 
     position: FloatArray
     velocity: FloatArray
+    wind_rejected: FloatArray | None = None
 
     def copy(self) -> KinematicState:
-        return KinematicState(self.position.copy(), self.velocity.copy())
+        held = None if self.wind_rejected is None else self.wind_rejected.copy()
+        return KinematicState(self.position.copy(), self.velocity.copy(), held)
+
+    def take(self, rows: ArrayLike) -> KinematicState:
+        """The state of the given rows of the first axis (episodes of a batch)."""
+        idx = np.asarray(rows)
+        held = None if self.wind_rejected is None else self.wind_rejected[idx]
+        return KinematicState(self.position[idx], self.velocity[idx], held)
 
 
 class DynamicsBackend(Protocol):
@@ -139,13 +155,21 @@ class IdealDynamics:
 class MulticopterDynamics:
     """First-order velocity tracking with an acceleration limit (SI units).
 
-    The velocity relaxes toward the command (+ wind) as exp(-dt/tau), exactly for any
-    dt; the change per step is then limited to ``max_accel_m_s2 * dt`` in norm. The
-    position integrates the mean of the old and new velocity (trapezoid).
+    The velocity relaxes toward the command (+ the wind not rejected) as exp(-dt/tau),
+    exactly for any dt; the change per step is then limited to ``max_accel_m_s2 * dt``
+    in norm. The position integrates the mean of the old and new velocity (trapezoid).
+
+    ``wind_rejection_s`` > 0: the velocity loop's integrator follows the wind each
+    vehicle feels with that time constant, w_r += (1 - exp(-dt/T)) (wind - w_r) each
+    step before the step uses wind - w_r (the SITL's ``_unrejected_wind``), so a steady
+    wind is rejected (exp(-t/T) of it left after t) and a gust mostly is not. Vehicles
+    that do not move keep their integrator. 0 (default): no rejection, bit for bit the
+    backend without the option.
     """
 
     time_constant_s: float = 0.5
     max_accel_m_s2: float = 5.0
+    wind_rejection_s: float = 0.0
     name: ClassVar[str] = "multicopter"
 
     def __post_init__(self) -> None:
@@ -153,6 +177,26 @@ class MulticopterDynamics:
             raise ParamsError(f"time_constant_s must be > 0, got {self.time_constant_s}")
         if not self.max_accel_m_s2 > 0.0:
             raise ParamsError(f"max_accel_m_s2 must be > 0, got {self.max_accel_m_s2}")
+        if not (math.isfinite(self.wind_rejection_s) and self.wind_rejection_s >= 0.0):
+            raise ParamsError(f"wind_rejection_s must be >= 0, got {self.wind_rejection_s}")
+
+    def unrejected_wind(
+        self, state: KinematicState, wind_m_s: ArrayLike | None, dt_s: float
+    ) -> tuple[FloatArray | None, FloatArray | None]:
+        """(the wind the next step moves the vehicles with, the integrator after it).
+
+        Without rejection: the wind as given and no integrator.
+        """
+        if wind_m_s is None:
+            return None, state.wind_rejected
+        wind = np.asarray(wind_m_s, dtype=np.float64)
+        if self.wind_rejection_s <= 0.0:
+            return wind, None
+        k = 1.0 - math.exp(-dt_s / self.wind_rejection_s)
+        held = np.zeros_like(state.velocity) if state.wind_rejected is None else state.wind_rejected
+        held = held + k * (wind - held)
+        out: FloatArray = wind - held
+        return out, held
 
     def step(
         self,
@@ -163,6 +207,14 @@ class MulticopterDynamics:
         moving: ArrayLike | None = None,
     ) -> KinematicState:
         cmd, wind, mask = _prepare(state, velocity_command, dt_s, wind_m_s, moving)
+        held: FloatArray | None = None
+        if wind is not None and self.wind_rejection_s > 0.0:
+            wind, new_held = self.unrejected_wind(state, wind, dt_s)
+            assert new_held is not None
+            old_held = np.zeros_like(new_held) if state.wind_rejected is None else state.wind_rejected
+            held = _select(mask, new_held, old_held)
+        else:
+            held = state.wind_rejected
         goal = cmd if wind is None else cmd + wind
         v = state.velocity
         relaxed = goal + (v - goal) * math.exp(-dt_s / self.time_constant_s)
@@ -175,6 +227,7 @@ class MulticopterDynamics:
         return KinematicState(
             _select(mask, new_position, state.position),
             _select(mask, new_velocity, state.velocity),
+            held,
         )
 
 
