@@ -11,7 +11,7 @@ Gauss-Markov, 5 s correlation time) and wind. For each cell and scheme:
   from the SITL's ground truth, never the controller's view;
 - fast-time cells (``--fast``: as well, ``--fast-only``: only them) run the same
   condition through ``swarmctl experiment``'s link and sensing model on
-  ``missions/metres-obstacles.yaml``, ``--episodes`` episodes per cell and scheme,
+  ``missions/fault-matrix.yaml``, ``--episodes`` episodes per cell and scheme,
   guard on and (comparison columns) off: ``bench/fault_matrix_fast.py``.
 
     .venv/bin/python -m bench.fault_matrix
@@ -240,6 +240,10 @@ def _fast_main(cells: Sequence[Cell], schemes: Sequence[str], args: argparse.Nam
         Path(args.fast_json).write_text(
             json.dumps({"episodes": args.episodes, "wall_s": wall, "rows": [r.to_dict() for r in rows]},
                        indent=1), encoding="utf-8")  # fmt: skip
+    if args.doc:
+        from bench.reliability_doc import write_block
+
+        write_block("fast", fast_table(rows), Path(args.doc))
 
 
 def _sitl_main(cells: Sequence[Cell], schemes: Sequence[str], args: argparse.Namespace) -> None:

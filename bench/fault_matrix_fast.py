@@ -1,9 +1,12 @@
 """The fault matrix in fast time: every cell of ``bench.fault_matrix.CELLS`` through ``swarmctl experiment``.
 
 Each cell's condition is put on an experiment scenario (default
-``missions/metres-obstacles.yaml``: 10 drones, the paper's obstacles in metres,
-multicopter dynamics at 10 Hz, crash closer than 2 m, 300 s cap) with the engine's
-link and sensing model (docs/experiments.md, "Link, sensing and guard"):
+``missions/fault-matrix.yaml``: metres-obstacles.yaml's 10 drones, the paper's
+obstacles in metres, multicopter dynamics at 10 Hz, crash closer than 2 m, 300 s cap,
+with starts at rest at least 4 m apart and drone-drone crashes counted from the first
+frame, the SITL's wind rejection, and the guard in charge of every drone from the
+first update, planning for GNSS errors up to 5 sigma) with the engine's link and
+sensing model (docs/experiments.md, "Link, sensing and guard"):
 
 - ``link.latency_ms``, ``link.jitter_ms``, ``link.loss`` on telemetry and on the
   commands (``link.commands: true``), independent per sample and direction;
@@ -49,7 +52,7 @@ __all__ = [
     "run_fast_cells",
 ]
 
-SCENARIO = Path(__file__).resolve().parent.parent / "missions" / "metres-obstacles.yaml"
+SCENARIO = Path(__file__).resolve().parent.parent / "missions" / "fault-matrix.yaml"
 SCHEMES = ("adaptive", "conventional")
 
 

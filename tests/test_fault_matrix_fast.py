@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -22,7 +23,7 @@ def rows() -> list[FastRow]:
 
 def test_a_cell_puts_its_whole_condition_on_the_scenario() -> None:
     spec = fast_spec(BY_NAME["worst"], episodes=7)
-    assert spec.name == "metres-obstacles" and spec.episodes == 7 and spec.units == "m"
+    assert spec.name == "fault-matrix" and spec.episodes == 7 and spec.units == "m"
     assert (spec.link.latency_ms, spec.link.jitter_ms, spec.link.loss, spec.link.commands) == (
         500.0, 800.0, 0.3, True)  # fmt: skip
     assert (spec.sensing.gps_noise_m, spec.sensing.gps_correlation_s) == (2.0, GPS_CORRELATION_S)
@@ -83,3 +84,15 @@ def test_command_line_rejects_unknown_cells_and_runs_fast_only(capsys: pytest.Ca
     out = capsys.readouterr().out
     assert "| baseline |" in out and "fast time: 1 rows x 1 episodes" in out
     assert Cell("x").describe().startswith("0 ms")
+
+
+def test_doc_option_writes_the_fast_block(tmp_path: Path) -> None:
+    doc = tmp_path / "page.md"
+    block = "<!-- fault-matrix:fast -->\nold\n<!-- /fault-matrix:fast -->\n"
+    doc.write_text(f"intro\n{block}rest\n", encoding="utf-8")
+    assert main(["--fast-only", "--cells", "baseline", "--schemes", "adaptive", "--episodes", "1",
+                 "--workers", "1", "--no-guard-off", "--fast-set", SHORT[0],
+                 "--doc", str(doc)]) == 0  # fmt: skip
+    text = doc.read_text(encoding="utf-8")
+    assert "old" not in text and "| baseline |" in text
+    assert text.startswith("intro\n") and text.endswith("rest\n")
