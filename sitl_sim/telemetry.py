@@ -55,8 +55,16 @@ _FLIGHT_TIME_S = 1800.0  # battery lasts half an hour of armed time
 _GRAVITY = 9.81
 
 
+def sensors_present(ap: Autopilot) -> int:
+    """SENSORS_PRESENT, and the geofence while one is set (present and enabled alike)."""
+    fenced = ap.fs.geofence_radius_m is not None or ap.fs.geofence_max_alt_m is not None
+    return int(SENSORS_PRESENT | (_S.MAV_SYS_STATUS_GEOFENCE if fenced else 0))
+
+
 def sensor_health(ap: Autopilot) -> int:
-    health: int = SENSORS_PRESENT
+    # The geofence counts as healthy unless breached, set or not (as ArduPilot reports it;
+    # MAVProxy's fence module reads a cleared bit as a breach).
+    health = int(SENSORS_PRESENT | (0 if ap.fence_breached else _S.MAV_SYS_STATUS_GEOFENCE))
     if ap.crashed or ap.motor_failed:
         health &= ~(_S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _S.MAV_SYS_STATUS_PREARM_CHECK)
     return health
@@ -128,8 +136,8 @@ def build_message(
         frac = _battery_fraction(ap)
         return enc.encode(
             _S.MAVLink_sys_status_message(
-                SENSORS_PRESENT,
-                SENSORS_PRESENT,
+                sensors_present(ap),
+                sensors_present(ap),
                 sensor_health(ap),
                 200,
                 int(_EMPTY_MV + (_FULL_MV - _EMPTY_MV) * frac),
