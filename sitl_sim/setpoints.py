@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,13 +74,41 @@ class Decision:
     reason: str = ""
 
 
+_NAN = math.nan
+Vec3 = tuple[float, float, float]
+_NAN3: Vec3 = (_NAN, _NAN, _NAN)
+
+
 def _bits(mask: int, bits: tuple[int, int, int]) -> NDArray[np.bool_]:
     return np.array([not mask & (1 << b) for b in bits])
 
 
-def _rotate_yaw(v: FloatArray, yaw: float) -> FloatArray:
+def _axes(mask: int, bits: tuple[int, int, int], v: Vec3) -> Vec3:
+    """The fields type_mask keeps, NaN for the others (and for NaN given)."""
+    return (v[0] if not mask & (1 << bits[0]) else _NAN, v[1] if not mask & (1 << bits[1]) else _NAN,
+            v[2] if not mask & (1 << bits[2]) else _NAN)  # fmt: skip
+
+
+def _group(mask: int, bits: tuple[int, int, int]) -> bool:
+    """ArduPilot: a group is used only if none of its bits is set."""
+    return not mask & ((1 << bits[0]) | (1 << bits[1]) | (1 << bits[2]))
+
+
+def _finite3(v: Vec3) -> bool:
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+def _any3(v: Vec3) -> bool:
+    return not (math.isnan(v[0]) and math.isnan(v[1]) and math.isnan(v[2]))
+
+
+def _rotate_yaw3(v: Vec3, yaw: float) -> Vec3:
     c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+    return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+
+def _rotate_yaw(v: FloatArray, yaw: float) -> FloatArray:
+    return np.array(_rotate_yaw3((float(v[0]), float(v[1]), float(v[2])), yaw))
 
 
 def _angle(x: float) -> float:
@@ -94,11 +123,27 @@ def _yaw(mask: int, yaw: float, yaw_rate: float, heading: float, relative: bool
     return y, (float(yaw_rate) if use_rate and not (relative and use_yaw) else None)
 
 
-def _sane(sp: Setpoint, here: FloatArray) -> bool:
-    pos_ok = np.all(np.abs(np.where(np.isfinite(sp.pos), sp.pos - here, 0.0)) <= MAX_RANGE_M)
-    vel_ok = np.all(np.abs(np.where(np.isfinite(sp.vel), sp.vel, 0.0)) <= MAX_SPEED_M_S)
-    acc_ok = np.all(np.abs(np.where(np.isfinite(sp.acc), sp.acc, 0.0)) <= MAX_ACCEL_M_S2)
-    return bool(pos_ok and vel_ok and acc_ok and not np.isinf(np.r_[sp.pos, sp.vel, sp.acc]).any())
+def _within(v: Vec3, ref: Vec3, limit: float) -> bool:
+    """Each finite component within ``limit`` of ``ref``; no infinities."""
+    return all(not (math.isinf(x) or (x == x and abs(x - r) > limit)) for x, r in zip(v, ref, strict=True))
+
+
+def _made(pos: Vec3, vel: Vec3, acc: Vec3, yaw: float | None, rate: float | None, here: Vec3) -> Decision:
+    zero: Vec3 = (0.0, 0.0, 0.0)
+    if not (
+        _within(pos, here, MAX_RANGE_M)
+        and _within(vel, zero, MAX_SPEED_M_S)
+        and _within(acc, zero, MAX_ACCEL_M_S2)
+    ):
+        return Decision(None, reason="out of range")
+    return Decision(Setpoint(np.array(pos), np.array(vel), np.array(acc), yaw, rate))
+
+
+def _world(f: Callable[[FloatArray], FloatArray], v: Vec3) -> Vec3:
+    """``f`` (a local -> world map) of the finite components, NaN kept where given."""
+    out = f(np.array([0.0 if x != x else x for x in v]))
+    return (float(out[0]) if v[0] == v[0] else _NAN, float(out[1]) if v[1] == v[1] else _NAN,
+            float(out[2]) if v[2] == v[2] else _NAN)  # fmt: skip
 
 
 def decode_local(
@@ -109,62 +154,63 @@ def decode_local(
     world_from_local: Callable[[FloatArray], FloatArray],
     world_velocity_from_local: Callable[[FloatArray], FloatArray],
 ) -> Decision:
-    """SET_POSITION_TARGET_LOCAL_NED for a vehicle at ``here`` (world NED) heading ``heading``."""
-    m = msg
-    mask = int(m.type_mask)  # type: ignore[attr-defined]
-    frame = int(m.coordinate_frame)  # type: ignore[attr-defined]
-    raw_pos = np.array([m.x, m.y, m.z], dtype=np.float64)  # type: ignore[attr-defined]
-    raw_vel = np.array([m.vx, m.vy, m.vz], dtype=np.float64)  # type: ignore[attr-defined]
-    raw_acc = np.array([m.afx, m.afy, m.afz], dtype=np.float64)  # type: ignore[attr-defined]
-    yaw_in, rate_in = float(m.yaw), float(m.yaw_rate)  # type: ignore[attr-defined]
-    nan3 = np.full(3, np.nan)
+    """SET_POSITION_TARGET_LOCAL_NED for a vehicle at ``here`` (world NED) heading ``heading``.
+
+    Plain floats rather than numpy on this path: every vehicle decodes one per setpoint."""
+    m: Any = msg
+    mask, frame = int(m.type_mask), int(m.coordinate_frame)
+    raw_pos: Vec3 = (float(m.x), float(m.y), float(m.z))
+    raw_vel: Vec3 = (float(m.vx), float(m.vy), float(m.vz))
+    raw_acc: Vec3 = (float(m.afx), float(m.afy), float(m.afz))
+    yaw_in, rate_in = float(m.yaw), float(m.yaw_rate)
+    here3: Vec3 = (float(here[0]), float(here[1]), float(here[2]))
     if px4:
         if frame not in (LOCAL_NED, BODY_NED):
             return Decision(None, reason=f"frame {frame} unsupported")
-        use_p, use_v, use_a = _bits(mask, _POS_BITS), _bits(mask, _VEL_BITS), _bits(mask, _ACC_BITS)
-        pos = np.where(use_p, raw_pos, np.nan)
-        vel = np.where(use_v, raw_vel, np.nan)
-        acc = np.where(use_a, raw_acc, np.nan)
+        pos, vel, acc = (
+            _axes(mask, _POS_BITS, raw_pos),
+            _axes(mask, _VEL_BITS, raw_vel),
+            _axes(mask, _ACC_BITS, raw_acc),
+        )
         if frame == BODY_NED:
-            pos = nan3  # PX4 takes no position in the body frame
-            vel = _rotate_yaw(vel, heading) if use_v.all() else nan3
-            acc = _rotate_yaw(acc, heading) if use_a.all() else nan3
+            pos = _NAN3  # PX4 takes no position in the body frame
+            vel = _rotate_yaw3(vel, heading) if _finite3(vel) else _NAN3
+            acc = _rotate_yaw3(acc, heading) if _finite3(acc) else _NAN3
         else:
-            pos = np.where(np.isfinite(pos), world_from_local(np.nan_to_num(pos)), np.nan)
-            vel = np.where(np.isfinite(vel), world_velocity_from_local(np.nan_to_num(vel)), np.nan)
-        if np.isfinite(acc).any() and mask & FORCE_BIT:
+            if _any3(pos):
+                pos = _world(world_from_local, pos)
+            if _any3(vel):
+                vel = _world(world_velocity_from_local, vel)
+        if _any3(acc) and mask & FORCE_BIT:
             return Decision(None, reason="force not supported")
-        if not (np.isfinite(pos).any() or np.isfinite(vel).any() or np.isfinite(acc).any()):
+        if not (_any3(pos) or _any3(vel) or _any3(acc)):
             return Decision(None, reason="invalid: no position, velocity or acceleration")
         yaw, rate = _yaw(mask, yaw_in, rate_in, heading, relative=False)
-        sp = Setpoint(pos, vel, acc, yaw, rate)
-        return Decision(sp) if _sane(sp, here) else Decision(None, reason="out of range")
+        return _made(pos, vel, acc, yaw, rate, here3)
     # ArduPilot: whole groups
     if frame not in (LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED):
         return Decision(None, stop=True, reason=f"frame {frame} unsupported")
-    has_p = bool(_bits(mask, _POS_BITS).all())
-    has_v = bool(_bits(mask, _VEL_BITS).all())
-    has_a = bool(_bits(mask, _ACC_BITS).all())
+    has_p, has_v, has_a = _group(mask, _POS_BITS), _group(mask, _VEL_BITS), _group(mask, _ACC_BITS)
     if has_a and mask & FORCE_BIT:
         return Decision(None, reason="force not supported")
     if not (has_p or has_v or has_a) or (has_p and has_a and not has_v):
         return Decision(None, stop=True, reason="type_mask combination unsupported")
-    if has_v and (not np.isfinite(raw_vel).all() or np.abs(raw_vel).max() > ARDUPILOT_MAX_SPEED_M_S):
+    if has_v and (not _finite3(raw_vel) or max(abs(x) for x in raw_vel) > ARDUPILOT_MAX_SPEED_M_S):
         return Decision(None, stop=True, reason="velocity not usable")
     body = frame in (BODY_NED, BODY_OFFSET_NED)
-    pos, vel, acc = nan3, nan3, nan3
+    pos, vel, acc = _NAN3, _NAN3, _NAN3
     if has_p:
         if frame == LOCAL_NED:
-            pos = world_from_local(raw_pos)
+            pos = _world(world_from_local, raw_pos)
         else:
-            pos = here + (_rotate_yaw(raw_pos, heading) if body else raw_pos)
+            off = _rotate_yaw3(raw_pos, heading) if body else raw_pos
+            pos = (here3[0] + off[0], here3[1] + off[1], here3[2] + off[2])
     if has_v:
-        vel = _rotate_yaw(raw_vel, heading) if body else world_velocity_from_local(raw_vel)
+        vel = _rotate_yaw3(raw_vel, heading) if body else _world(world_velocity_from_local, raw_vel)
     if has_a:
-        acc = _rotate_yaw(raw_acc, heading) if body else raw_acc
+        acc = _rotate_yaw3(raw_acc, heading) if body else raw_acc
     yaw, rate = _yaw(mask, yaw_in, rate_in, heading, relative=body)
-    sp = Setpoint(pos, vel, acc, yaw, rate)
-    return Decision(sp) if _sane(sp, here) else Decision(None, reason="out of range")
+    return _made(pos, vel, acc, yaw, rate, here3)
 
 
 def decode_global(
@@ -213,5 +259,8 @@ def decode_global(
     if px4 and np.isfinite(acc).any() and mask & FORCE_BIT:
         return Decision(None, reason="force not supported")
     yaw, rate = _yaw(mask, float(m.yaw), float(m.yaw_rate), heading, relative=False)  # type: ignore[attr-defined]
-    sp = Setpoint(pos, vel, acc, yaw, rate)
-    return Decision(sp) if _sane(sp, here) else Decision(None, reason="out of range")
+
+    def v3(a: FloatArray) -> Vec3:
+        return float(a[0]), float(a[1]), float(a[2])
+
+    return _made(v3(pos), v3(vel), v3(acc), yaw, rate, v3(here))
