@@ -107,10 +107,6 @@ def _rotate_yaw3(v: Vec3, yaw: float) -> Vec3:
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
 
 
-def _rotate_yaw(v: FloatArray, yaw: float) -> FloatArray:
-    return np.array(_rotate_yaw3((float(v[0]), float(v[1]), float(v[2])), yaw))
-
-
 def _angle(x: float) -> float:
     return (x + math.pi) % (2.0 * math.pi) - math.pi
 
