@@ -71,6 +71,8 @@ STREAM_DEFAULTS_HZ: dict[str, float] = {
     "HOME_POSITION": 0.5,
     "MISSION_CURRENT": 1.0,
     "GPS_GLOBAL_ORIGIN": 0.2,
+    "SYSTEM_TIME": 1.0,
+    "ALTITUDE": 1.0,  # PX4 only (ArduPilot does not send it)
     "LOCAL_POSITION_NED": -1.0,  # -1: use config.position_rate_hz
     "GLOBAL_POSITION_INT": -1.0,
     "OBSTACLE_DISTANCE": -2.0,  # -2: use config.range_sensor_rate_hz
@@ -83,6 +85,8 @@ MSG_IDS: dict[str, int] = {
     "LOCAL_POSITION_NED": 32,
     "GLOBAL_POSITION_INT": 33,
     "GPS_GLOBAL_ORIGIN": 49,
+    "SYSTEM_TIME": 2,
+    "ALTITUDE": 141,
     "BATTERY_STATUS": 147,
     "AUTOPILOT_VERSION": 148,
     "EXTENDED_SYS_STATE": 245,
@@ -188,6 +192,8 @@ class Autopilot:
         self.clock: Callable[[], float] = clock or (lambda: self.now_s)
         # Views into the simulator's (N, len(STREAMS)) schedule arrays.
         self.rates_hz = rates_hz
+        if vehicle.flavour != "px4":
+            rates_hz[STREAMS.index("ALTITUDE")] = 0.0
         self.next_due_s = next_due_s
         self.requested_once: list[int] = []
         self.cruise_speed_m_s = self.fs.cruise_speed_m_s
@@ -206,6 +212,7 @@ class Autopilot:
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             **dict.fromkeys(_MISSION_MESSAGES, self._on_mission),
             "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
         }
         self.params = ParamStore(vehicle.flavour, vehicle.system_id, config.failsafe)
         self.flavour = vehicle.flavour
@@ -381,6 +388,8 @@ class Autopilot:
                 result = self._cmd_get_message_interval(p[0], msg)
             elif cmd == mavlink.MAV_CMD_DO_SET_HOME:
                 result = self._cmd_set_home(p)
+            elif cmd == mavlink.MAV_CMD_CONDITION_YAW and self.profile.name == "ardupilot":
+                result = self._cmd_condition_yaw(p)
             elif cmd == mavlink.MAV_CMD_MISSION_START:
                 result = self._cmd_mission_start(p[0])
             elif cmd == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
@@ -538,7 +547,7 @@ class Autopilot:
         if not _finite(msgid, interval_us):
             return DENIED
         k = STREAM_INDEX.get(int(msgid))
-        if k is None:
+        if k is None or (STREAMS[k] == "ALTITUDE" and self.profile.name != "px4"):
             return UNSUPPORTED
         if interval_us == -1:
             self.rates_hz[k] = 0.0
@@ -570,6 +579,33 @@ class Autopilot:
             return UNSUPPORTED
         self.requested_once.append(int(msgid))
         return ACCEPTED
+
+    def _cmd_condition_yaw(self, p: list[float]) -> int:
+        """ArduPilot CONDITION_YAW (GCS_MAVLINK_Copter, auto_yaw.set_fixed_yaw): heading param1 deg
+        (0-360), at param2 deg/s (0: the default), param3 -1 counter-clockwise / 1 clockwise,
+        param4 1 relative to the heading. (PX4 answers it UNSUPPORTED outside a mission.)"""
+        angle, speed, direction, relative = p[0], p[1], p[2], p[3]
+        if not (_finite(angle, speed, direction, relative) and 0.0 <= angle <= 360.0):
+            return DENIED
+        i = self.index
+        f = self.fleet
+        heading = float(f.yaw_rad[i])
+        if relative:
+            target = heading + math.radians(angle) * (-1.0 if direction < 0 else 1.0)
+        else:
+            target = math.radians(angle)
+        f.yaw_target_rad[i] = (target + math.pi) % (2 * math.pi) - math.pi
+        f.yaw_rate_rad_s[i] = np.nan
+        limit = self.profile.yaw_rate_limit_deg_s
+        f.yaw_rate_limit_rad_s[i] = math.radians(min(speed, limit) if speed > 0 else limit)
+        return ACCEPTED
+
+    def _on_ping(self, msg: Any) -> None:
+        """PX4 MavlinkReceiver::handle_message_ping: a request (targets 0/0) goes back to the asker
+        with its time and sequence. (ArduPilot: no PING handler found; it does not answer.)"""
+        if self.profile.name == "px4" and msg.target_system == 0 and msg.target_component == 0:
+            self.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                   msg.get_srcComponent()))  # fmt: skip
 
     def _cmd_get_message_interval(self, msgid: float, msg: Any) -> int:
         """MESSAGE_INTERVAL of one message: its interval in us, -1 when not streamed, 0 when this

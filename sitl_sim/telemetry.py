@@ -9,6 +9,7 @@ two hot position messages go through its dedicated packers.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -216,6 +217,13 @@ def build_message(
                 t_ms * 1000,
             )
         )
+    if name == "SYSTEM_TIME":
+        return enc.encode(_S.MAVLink_system_time_message(int(time.time() * 1e6), t_ms))
+    if name == "ALTITUDE":
+        amsl = float(snap.alt_m[i])
+        rel = amsl - float(snap.home_alt_m[i])
+        local = -float(snap.local_ned_m[i][2])
+        return enc.encode(_S.MAVLink_altitude_message(t_ms * 1000, amsl, amsl, local, rel, rel, rel))
     if name == "MISSION_CURRENT":
         return enc.encode(_S.MAVLink_mission_current_message(ap.missions.current, len(ap.missions.mission())))
     if name == "GPS_GLOBAL_ORIGIN":

@@ -119,3 +119,47 @@ async def test_ardupilot_reposition_switches_to_guided_only_with_the_flag(make_s
     assert await _command_int(sim, client, DO_REPOSITION, -1, 1, *args) == ACCEPTED
     assert sim.truth(1).mode == "GUIDED"
     assert await sim.wait_until(lambda: _near(sim, [-15.0, 5.0, -6.0]), 40.0)
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_ping_system_time_and_altitude_as_each_autopilot_sends_them(
+    make_sim: Factory, flavour: str
+) -> None:
+    import time
+
+    sim, client = await make_sim(flavour=flavour)
+    await fly_up(sim, client, 1, alt_m=4.0)
+    before = len(client.messages)
+    client.send(mavlink.MAVLink_ping_message(123_456, 7, 0, 0))  # a ping request
+    await sim.advance(1.1)
+    pings = [m for m in client.messages[before:] if m.get_type() == "PING"]
+    if flavour == "px4":  # MavlinkReceiver::handle_message_ping answers the asker
+        assert [(p.time_usec, p.seq, p.target_system, p.target_component) for p in pings] == [
+            (123_456, 7, 255, 190)
+        ]
+    else:
+        assert pings == []
+    times = [m for m in client.messages[before:] if m.get_type() == "SYSTEM_TIME"]
+    assert times and abs(times[-1].time_unix_usec / 1e6 - time.time()) < 5.0
+    alts = [m for m in client.messages[before:] if m.get_type() == "ALTITUDE"]
+    if flavour == "px4":
+        assert alts and abs(alts[-1].altitude_relative - 4.0) < 0.4
+        assert abs(alts[-1].altitude_amsl - sim.config.home.alt_m - alts[-1].altitude_relative) < 1e-3
+    else:
+        assert alts == []
+        assert await client.command_ack(sim, 1, SET_MESSAGE_INTERVAL, 141, 100_000) == UNSUPPORTED
+
+
+async def test_ardupilot_condition_yaw_turns_at_most_the_slew_limit_px4_unsupported(
+    make_sim: Factory,
+) -> None:
+    sim, client = await make_sim(flavour="ardupilot")
+    await fly_up(sim, client, 1, alt_m=4.0)
+    assert await client.command_ack(sim, 1, 115, 90.0, 30.0, 1, 0) == ACCEPTED  # east at 30 deg/s
+    await sim.advance(1.0)
+    assert 25.0 < math.degrees(sim.fleet.yaw_rad[0]) < 35.0
+    await sim.advance(3.0)
+    assert abs(math.degrees(sim.fleet.yaw_rad[0]) - 90.0) < 0.5
+    assert await client.command_ack(sim, 1, 115, 400.0, 0, 1, 0) == DENIED
+    sim2, client2 = await make_sim(flavour="px4")
+    assert await client2.command_ack(sim2, 1, 115, 90.0, 30.0, 1, 0) == UNSUPPORTED
