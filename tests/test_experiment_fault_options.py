@@ -24,9 +24,9 @@ from swarmctl.sim.world import random_starts
 SCENARIO = "missions/fault-matrix.yaml"
 
 
-def _spec(path: str = SCENARIO, **over: Any) -> ExperimentSpec:
+def _spec(over: dict[str, Any] | None = None, path: str = SCENARIO) -> ExperimentSpec:
     data = spec_to_dict(load_experiment(path))
-    for key, value in over.items():
+    for key, value in (over or {}).items():
         apply_override(data, f"{key}={value}")
     return spec_from_dict(data, "x.yaml")
 
@@ -94,9 +94,9 @@ def test_vehicles_that_do_not_move_keep_their_integrator() -> None:
 
 def test_engine_with_wind_rejection_flies_as_without_wind_once_rejected() -> None:
     """The fault matrix's wind5 condition: the flock arrives against nothing (it is rejected)."""
-    calm = _spec(**{"procedure.frame_cap": 1500, "episodes": 2})
-    windy = _spec(**{"procedure.frame_cap": 1500, "episodes": 2, "dynamics.wind": "[5, 0]"})
-    drifting = _spec(**{"procedure.frame_cap": 1500, "episodes": 2, "dynamics.wind": "[5, 0]",
+    calm = _spec({"procedure.frame_cap": 1500, "episodes": 2})
+    windy = _spec({"procedure.frame_cap": 1500, "episodes": 2, "dynamics.wind": "[5, 0]"})
+    drifting = _spec({"procedure.frame_cap": 1500, "episodes": 2, "dynamics.wind": "[5, 0]",
                         "dynamics.wind_rejection_s": 0})  # fmt: skip
     r_calm, _ = run_episodes(calm, "adaptive", [0, 1])
     r_windy, _ = run_episodes(windy, "adaptive", [0, 1])
@@ -122,7 +122,7 @@ def test_spaced_starts_keep_their_distance_and_are_paired_per_episode() -> None:
 
 
 def test_no_spacing_gives_the_uniform_starts_bit_for_bit() -> None:
-    spec = _spec(**{"swarm.start_min_spacing_m": 0})
+    spec = _spec({"swarm.start_min_spacing_m": 0})
     rng, _ = episode_rngs(spec.seed, 5)
     assert np.array_equal(episode_setup(spec, 5)[0], random_starts(rng, 10, spec.start_region))
     metres = load_experiment("missions/metres-obstacles.yaml")
@@ -131,11 +131,11 @@ def test_no_spacing_gives_the_uniform_starts_bit_for_bit() -> None:
 
 def test_a_spacing_no_layout_can_meet_is_a_one_line_error() -> None:
     with pytest.raises(MissionError) as info:
-        _spec(**{"swarm.start_min_spacing_m": 30})
+        _spec({"swarm.start_min_spacing_m": 30})
     assert info.value.field == "swarm.start_min_spacing_m" and "\n" not in str(info.value)
     assert "cannot start 30 apart" in str(info.value)
     with pytest.raises(MissionError, match="must be at least 0") as neg:
-        _spec(**{"swarm.start_min_spacing_m": -1})
+        _spec({"swarm.start_min_spacing_m": -1})
     assert neg.value.field == "swarm.start_min_spacing_m"
     # Possible in principle, too tight for random draws: named at run time, with the episode.
     rng = np.random.default_rng(0)
@@ -174,7 +174,7 @@ def test_new_fields_round_trip_and_default_off() -> None:
 )
 def test_bad_values_name_the_field(key: str, value: str, field: str, reason: str) -> None:
     with pytest.raises(MissionError) as info:
-        _spec(**{key: value})
+        _spec({key: value})
     assert info.value.field == field
     assert reason in str(info.value) and "\n" not in str(info.value)
 
@@ -187,7 +187,7 @@ def test_every_drone_is_guarded_from_the_first_update_and_noise_is_counted(
 ) -> None:
     import swarmctl.experiment.episodes as ep
 
-    spec = _spec(**{"guard.enabled": "true", "sensing.gps_noise_m": 2.0, "procedure.frame_cap": 30,
+    spec = _spec({"guard.enabled": "true", "sensing.gps_noise_m": 2.0, "procedure.frame_cap": 30,
                     "episodes": 1})  # fmt: skip
     seen: list[tuple[np.ndarray, float]] = []
     call = ep._GuardStep.__call__
@@ -203,6 +203,6 @@ def test_every_drone_is_guarded_from_the_first_update_and_noise_is_counted(
     assert seen[0][1] == pytest.approx(5.0 * 2.0)
     assert res[0].crashed == 0 and res[0].guard_interventions > 0
     seen.clear()
-    run_episodes(_spec(**{"guard.enabled": "true", "sensing.gps_noise_m": 2.0, "procedure.frame_cap": 3,
+    run_episodes(_spec({"guard.enabled": "true", "sensing.gps_noise_m": 2.0, "procedure.frame_cap": 3,
                           "guard.engage": "when_clear"}), "adaptive", [0])  # fmt: skip
     assert not seen[0][0].all()  # the old rule: inside the margin, unguarded until clear

@@ -14,6 +14,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import cast
 
 import numpy as np
 import pytest
@@ -512,7 +513,7 @@ def test_neighbour_list_kept_across_ticks_gives_the_fresh_search_bit_for_bit() -
         fresh._neighbours.clear()
         a = guard(pos, vel, cmd, params, uncertainty_m=0.3, obstacles=obs, state=kept)
         b = guard(pos, vel, cmd, params, uncertainty_m=0.3, obstacles=obs, state=fresh)
-        builds.append(kept._neighbours[0]["builds"])
+        builds.append(cast(int, kept._neighbours[0]["builds"]))
         assert np.array_equal(a.velocity, b.velocity)
         assert np.array_equal(a.speed_limit_m_s, b.speed_limit_m_s)
         assert np.array_equal(a.intervened, b.intervened)

@@ -183,14 +183,14 @@ async def test_mavsdk_goto_location_flies_there_and_holds(flavour: str) -> None:
             start = sim.truth(1).position_ned_m
             deadline = asyncio.get_running_loop().time() + 30.0 / SPEEDUP + 5.0
             while asyncio.get_running_loop().time() < deadline:
-                now = sim.truth(1).position_ned_m
-                if abs(now[0] - start[0] - 15.0) < 0.6 and abs(now[2] - start[2] + 3.0) < 0.6:
+                here = sim.truth(1).position_ned_m
+                if abs(here[0] - start[0] - 15.0) < 0.6 and abs(here[2] - start[2] + 3.0) < 0.6:
                     break
                 await asyncio.sleep(0.05)
-            now = sim.truth(1)
-            assert abs(now.position_ned_m[0] - start[0] - 15.0) < 0.6
-            assert abs(now.position_ned_m[2] - start[2] + 3.0) < 0.6
-            assert now.mode == ("AUTO.LOITER" if flavour == "px4" else "GUIDED")
+            truth = sim.truth(1)
+            assert abs(truth.position_ned_m[0] - start[0] - 15.0) < 0.6
+            assert abs(truth.position_ned_m[2] - start[2] + 3.0) < 0.6
+            assert truth.mode == ("AUTO.LOITER" if flavour == "px4" else "GUIDED")
 
 
 def _plan_point(home, north_m: float, east_m: float) -> tuple[float, float]:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -20,7 +22,7 @@ pytestmark = pytest.mark.timeout(60)
 BUDGET_S = 5.0
 
 
-async def _until(client: MavClient, since: int, pred, timeout_s: float) -> list:  # type: ignore[no-untyped-def]
+async def _until(client: MavClient, since: int, pred: Callable[[Any], bool], timeout_s: float) -> list[Any]:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         got = [m for m in client.messages[since:] if pred(m)]
@@ -28,6 +30,13 @@ async def _until(client: MavClient, since: int, pred, timeout_s: float) -> list:
             return got
         await asyncio.sleep(0.005)
     raise AssertionError("no answer")
+
+
+def _is(kind: str, **fields: int) -> Callable[[Any], bool]:
+    def match(m: Any) -> bool:
+        return bool(m.get_type() == kind and all(getattr(m, k) == v for k, v in fields.items()))
+
+    return match
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
@@ -72,13 +81,11 @@ async def test_qgroundcontrol_connect_sequence_completes_in_under_five_seconds(f
             for mission_type in plans:
                 mark = len(client.messages)
                 client.send(mavlink.MAVLink_mission_request_list_message(1, 1, mission_type))
-                (n,) = await _until(client, mark, lambda m, t=mission_type: m.get_type() == "MISSION_COUNT"
-                                    and m.mission_type == t, 3.0)  # fmt: skip
+                (n,) = await _until(client, mark, _is("MISSION_COUNT", mission_type=mission_type), 3.0)
                 for seq in range(n.count):
                     mark = len(client.messages)
                     client.send(mavlink.MAVLink_mission_request_int_message(1, 1, seq, mission_type))
-                    item = lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s  # noqa: E731
-                    await _until(client, mark, item, 3.0)
+                    await _until(client, mark, _is("MISSION_ITEM_INT", seq=seq), 3.0)
                 client.send(mavlink.MAVLink_mission_ack_message(1, 1, 0, mission_type))
             elapsed = time.monotonic() - start
             assert elapsed < BUDGET_S, f"QGC's connect sequence took {elapsed:.2f} s"

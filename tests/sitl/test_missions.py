@@ -3,6 +3,8 @@ timeouts, refusals) and flying an uploaded mission in AUTO.MISSION (PX4) / AUTO 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -16,7 +18,7 @@ TAKEOFF, WAYPOINT, LAND, RTL = 22, 16, 21, 20
 ACCEPTED, FAILED, DENIED = 0, 4, 2
 
 
-def _since(client, before: int, kind: str) -> list:
+def _since(client, before: int, kind: str) -> list[Any]:
     return [m for m in client.messages[before:] if m.get_type() == kind]
 
 
@@ -37,7 +39,7 @@ def _item(
     )
 
 
-async def _upload(sim, client, items: list, mission_type: int = MISSION) -> int:
+async def _upload(sim, client, items: list[Any], mission_type: int = MISSION) -> int:
     """Answer the vehicle's requests with ``items``; the MISSION_ACK result."""
     before = len(client.messages)
     client.send(mavlink.MAVLink_mission_count_message(1, 1, len(items), mission_type))
@@ -55,14 +57,14 @@ async def _upload(sim, client, items: list, mission_type: int = MISSION) -> int:
     raise AssertionError("no MISSION_ACK")
 
 
-async def _reply(sim, client, mark: int, kind: str) -> list:
+async def _reply(sim, client, mark: int, kind: str) -> list[Any]:
     """Wait (bounded, in sim time) for ``kind`` after ``mark``: replies leave at once but reach
     this loop's socket a pass or two later."""
     await sim.wait_until(lambda: bool(_since(client, mark, kind)), 1.0)
     return _since(client, mark, kind)
 
 
-async def _download(sim, client, mission_type: int = MISSION, as_int: bool = True) -> list:
+async def _download(sim, client, mission_type: int = MISSION, as_int: bool = True) -> list[Any]:
     before = len(client.messages)
     client.send(mavlink.MAVLink_mission_request_list_message(1, 1, mission_type))
     (count,) = await _reply(sim, client, before, "MISSION_COUNT")

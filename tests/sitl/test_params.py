@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -23,7 +24,7 @@ def _int(f: float) -> int:
     return int(struct.unpack("<i", struct.pack("<f", f))[0])
 
 
-def _answers(client, since: int, kind: str) -> list:
+def _answers(client, since: int, kind: str) -> list[Any]:
     return [m for m in client.messages[since:] if m.get_type() == kind]
 
 
