@@ -161,6 +161,7 @@ class Autopilot:
         self.armed = False
         self.armed_at_s = 0.0
         self.ground_since_s = 0.0
+        self.touchdown_s: float | None = None  # when a landing touched down (the land detector's clock)
         self.landed_state = LandedState.ON_GROUND
         self.home_world = np.array(vehicle.start_ned_m, dtype=np.float64)
         self.takeoff_target_down = 0.0
@@ -443,13 +444,14 @@ class Autopilot:
             return ACCEPTED
         return DENIED
 
-    def disarm(self, reason: str) -> None:
+    def disarm(self, reason: str, keep_mode: bool = False) -> None:
         self.armed = False
+        self.touchdown_s = None
         if self.profile.gcs_loss_level_triggered:
             self.gcs_loss_acted = False  # PX4 clears failsafe actions on disarm
         self.fleet.motors_on[self.index] = False
         self.landed_state = LandedState.ON_GROUND if self._on_ground() else self.landed_state
-        if self.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
+        if not keep_mode and self.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
             self._set_behaviour(self.profile.behaviour_after_disarm)
         self.statustext(reason)
 
@@ -780,10 +782,7 @@ class Autopilot:
         item = items[seq]
         i = self.index
         if self.mission_landing:
-            self.landed_state = LandedState.LANDING
-            if on_ground:
-                self.statustext("Landing complete")
-                self.disarm("Disarmed after landing")
+            if self._landing_step(on_ground):
                 self._mission_reached(seq)
                 return True
             return False
@@ -815,6 +814,32 @@ class Autopilot:
         self.missions.current = seq + 1
         self._mission_begin()
         return False
+
+    def _landing_step(self, on_ground: bool) -> bool:
+        """Touchdown, the land detector, then the auto-disarm; True once disarmed.
+
+        Landed (EXTENDED_SYS_STATE ON_GROUND) after ``land_detect_s`` on the ground; PX4 then
+        disarms after COM_DISARM_LAND more, ArduPilot's LAND at once. Both stay in the mode
+        they landed in (PX4 Commander::handleAutoDisarm changes no mode; ArduCopter's LAND
+        stays LAND)."""
+        if not on_ground:
+            self.touchdown_s = None
+            self.landed_state = LandedState.LANDING
+            return False
+        if self.touchdown_s is None:
+            self.touchdown_s = self.now_s
+        on_ground_s = self.now_s - self.touchdown_s
+        if on_ground_s < self.fs.land_detect_s:
+            self.landed_state = LandedState.LANDING
+            return False
+        if self.landed_state != LandedState.ON_GROUND:
+            self.landed_state = LandedState.ON_GROUND
+            self.statustext("Landing complete")
+        wait = self.fs.px4_disarm_land_s if self.profile.name == "px4" else 0.0
+        if on_ground_s < self.fs.land_detect_s + wait:
+            return False
+        self.disarm("Disarmed after landing", keep_mode=True)
+        return True
 
     def _mission_reached(self, seq: int) -> None:
         self.send(mavlink.MAVLink_mission_item_reached_message(seq))
@@ -1013,10 +1038,7 @@ class Autopilot:
         if b is Behaviour.RTL and self.rtl_phase < 2:
             self._rtl_step()
         if b is Behaviour.LAND or (b is Behaviour.RTL and self.rtl_phase == 2):
-            self.landed_state = LandedState.LANDING
-            if on_ground:
-                self.statustext("Landing complete")
-                self.disarm("Disarmed after landing")
+            self._landing_step(on_ground)
             return
         if on_ground and f.velocity_ned_m_s[i, 2] >= -0.1:
             if self.landed_state != LandedState.ON_GROUND:

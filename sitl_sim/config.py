@@ -117,6 +117,11 @@ class FailsafeConfig:
     ardupilot_gcs_timeout_s: float = 2.0  # FS_GCS_TIMEOUT (ArduPilot's default 5)
     ardupilot_gcs_system_id: int = 255  # SYSID_MYGCS
     disarm_preflight_s: float = 10.0  # COM_DISARM_PRFLT
+    # After touchdown: the land detector's trigger time (PX4 LNDMC_TRIG_TIME, ArduPilot's
+    # LAND_DETECTOR_TRIGGER_SEC, both 1 s), then PX4 disarms once landed for COM_DISARM_LAND
+    # (Commander::handleAutoDisarm, 2 s by default); ArduPilot's LAND disarms on land_complete.
+    land_detect_s: float = 1.0
+    px4_disarm_land_s: float = 2.0  # COM_DISARM_LAND
     takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT, used when NAV_TAKEOFF gives none
     rtl_alt_m: float = 10.0  # above home
     geofence_radius_m: float | None = None
@@ -403,6 +408,8 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
                 "ardupilot_gcs_system_id", d.ardupilot_gcs_system_id, minimum=1, maximum=255
             ),
             disarm_preflight_s=fr.number("disarm_preflight_s", d.disarm_preflight_s, minimum=0.0),
+            land_detect_s=fr.number("land_detect_s", d.land_detect_s, minimum=0.0, maximum=60.0),
+            px4_disarm_land_s=fr.number("px4_disarm_land_s", d.px4_disarm_land_s, minimum=0.0, maximum=60.0),
             takeoff_alt_m=fr.number("takeoff_alt_m", d.takeoff_alt_m, minimum=0.1),
             rtl_alt_m=fr.number("rtl_alt_m", d.rtl_alt_m, minimum=0.0),
             geofence_radius_m=fr.optional_number("geofence_radius_m", minimum=0.0),

@@ -136,6 +136,7 @@ _PX4: tuple[_Spec, ...] = (
         "COM_DLL_EXCEPT", INT32, lambda fs, _: float(fs.px4_dll_except), _field("px4_dll_except", whole=True)
     ),
     _Spec("COM_DISARM_PRFLT", REAL32, lambda fs, _: fs.disarm_preflight_s, _field("disarm_preflight_s")),
+    _Spec("COM_DISARM_LAND", REAL32, lambda fs, _: fs.px4_disarm_land_s, _field("px4_disarm_land_s")),
     _Spec("MIS_TAKEOFF_ALT", REAL32, lambda fs, _: fs.takeoff_alt_m, _field("takeoff_alt_m", positive=True)),
     _Spec("RTL_RETURN_ALT", REAL32, lambda fs, _: fs.rtl_alt_m, _field("rtl_alt_m")),
     _Spec(

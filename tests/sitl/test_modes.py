@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from tests.sitl.client import NAN, stream_velocity
 from tests.sitl.conftest import Factory
 
@@ -189,3 +191,29 @@ async def test_request_data_stream_sets_group_rates(make_sim: Factory) -> None:
     start = len(client.of_type("GLOBAL_POSITION_INT", 1))
     await sim.advance(1.0)
     assert len(client.of_type("GLOBAL_POSITION_INT", 1)) - start == 0
+
+
+@pytest.mark.parametrize(
+    ("flavour", "land_mode", "disarm_after_s"), [("px4", "AUTO.LAND", 3.0), ("ardupilot", "LAND", 1.0)]
+)
+async def test_land_detector_then_auto_disarm_and_the_vehicle_stays_in_its_land_mode(
+    make_sim: Factory, flavour: str, land_mode: str, disarm_after_s: float
+) -> None:
+    # Land detector 1 s (PX4 LNDMC_TRIG_TIME, ArduPilot LAND_DETECTOR_TRIGGER_SEC); PX4 then
+    # disarms after COM_DISARM_LAND = 2 s (Commander::handleAutoDisarm), ArduPilot's LAND at
+    # once; neither changes mode.
+    from tests.sitl.client import fly_up
+
+    sim, client = await make_sim(flavour=flavour)
+    await fly_up(sim, client, 1, alt_m=3.0)
+    assert await client.command_ack(sim, 1, 21) == ACCEPTED  # NAV_LAND
+    assert await sim.wait_until(lambda: sim.fleet.on_ground[0], 20.0)
+    touchdown = sim.time_s
+    assert sim.truth(1).armed and sim.truth(1).landed_state == 4  # LANDING: not detected yet
+    assert await sim.wait_until(lambda: sim.truth(1).landed_state == 1, 3.0)  # ON_GROUND
+    assert 0.9 < sim.time_s - touchdown < 1.2
+    assert await sim.wait_until(lambda: not sim.truth(1).armed, 5.0)
+    assert disarm_after_s - 0.1 < sim.time_s - touchdown < disarm_after_s + 0.2
+    await sim.advance(1.0)
+    assert sim.truth(1).mode == land_mode
+    assert await client.command_ack(sim, 1, 400, 1) == DENIED  # not armable in its land mode
