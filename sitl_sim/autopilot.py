@@ -162,6 +162,7 @@ class Autopilot:
         self.armed_at_s = 0.0
         self.ground_since_s = 0.0
         self.touchdown_s: float | None = None  # when a landing touched down (the land detector's clock)
+        self.failed_sensors: set[str] = set()  # sensor_failure faults (config.SENSORS)
         self.landed_state = LandedState.ON_GROUND
         self.home_world = np.array(vehicle.start_ned_m, dtype=np.float64)
         self.takeoff_target_down = 0.0
@@ -413,6 +414,11 @@ class Autopilot:
                 return ACCEPTED
             if self.crashed or self.motor_failed:
                 self.statustext("Arming denied: vehicle damaged", mavlink.MAV_SEVERITY_CRITICAL)
+                return DENIED
+            unhealthy = sorted(self.failed_sensors | (set() if self.gps_fixed else {"gps"}))
+            if unhealthy and not force:  # PX4 preflight checks, ArduPilot prearm checks
+                severity = mavlink.MAV_SEVERITY_CRITICAL
+                self.statustext(f"Arming denied: {', '.join(unhealthy)} not healthy", severity)
                 return DENIED
             if self.behaviour in (Behaviour.LAND, Behaviour.RTL) and not force:
                 self.statustext("Arming denied: mode not armable", mavlink.MAV_SEVERITY_WARNING)
@@ -1139,6 +1145,20 @@ class Autopilot:
             self.fence_breached = False
 
     # ------------------------------------------------------------------ faults
+    @property
+    def gps_fixed(self) -> bool:
+        """A 3-D GNSS fix: after ``gps_lock_s`` from boot, while the receiver works."""
+        return "gps" not in self.failed_sensors and self.now_s >= self.config.gps_lock_s
+
+    def fail_sensor(self, sensor: str) -> None:
+        """A sensor fails for good: SYS_STATUS shows it, arming is denied; losing the GNSS in the
+        air lands (PX4's position-loss failsafe, ArduPilot's EKF failsafe, FS_EKF_ACTION land)."""
+        self.failed_sensors.add(sensor)
+        self.statustext(f"Sensor failure: {sensor}", mavlink.MAV_SEVERITY_CRITICAL)
+        if sensor == "gps" and self.armed and not self._on_ground():
+            self.statustext("Failsafe: position lost, landing", mavlink.MAV_SEVERITY_CRITICAL)
+            self._failsafe(Behaviour.LAND)
+
     def fail_motors(self) -> None:
         self.motor_failed = True
         self.fleet.motors_on[self.index] = False

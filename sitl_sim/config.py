@@ -41,7 +41,9 @@ FAILSAFE_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
 # ArduPilot FS_GCS_ENABLE (0 disabled, 1 rtl, 5 land).
 PX4_GCS_LOSS_ACTIONS: tuple[str, ...] = ("disabled", "hold", "rtl", "land")
 ARDUPILOT_GCS_LOSS_ACTIONS: tuple[str, ...] = ("disabled", "rtl", "land")
-FAULT_KINDS: tuple[str, ...] = ("link", "gps_noise", "link_silent", "motor_failure")
+FAULT_KINDS: tuple[str, ...] = ("link", "gps_noise", "link_silent", "motor_failure", "sensor_failure")
+# What sensor_failure can break (SYS_STATUS bits; GNSS also takes the position fix with it).
+SENSORS: tuple[str, ...] = ("gps", "mag", "baro", "accel", "gyro")
 
 # The PX4 SITL default (Zurich); ArduPilot's CMAC would do as well.
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)
@@ -66,7 +68,8 @@ class FaultConfig:
     kind ``link``: loss_fraction, latency_ms, jitter_ms on both directions;
     ``gps_noise``: std_m of noise on reported positions, white, or time-correlated
     (first-order Gauss-Markov, stationary std ``std_m``) when ``correlation_s`` > 0;
-    ``link_silent`` / ``motor_failure``: from at_s (sim time) on.
+    ``link_silent`` / ``motor_failure``: from at_s (sim time) on; ``sensor_failure``: the
+    ``sensor`` (one of SENSORS) fails from at_s on (at 0: a vehicle that never gets healthy).
     """
 
     kind: str
@@ -77,6 +80,7 @@ class FaultConfig:
     jitter_ms: float = 0.0
     std_m: float = 0.0
     correlation_s: float = 0.0
+    sensor: str = "gps"
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,9 @@ class SimConfig:
     # PositionControl::_velocityControl, _vel_int): the wind it has not yet taken out
     # decays with this time constant; 0 = no rejection (the vehicle drifts with the air).
     wind_rejection_s: float = 1.0
+    # The GNSS receiver's time to a 3-D fix after boot: until then GPS_RAW_INT reports no fix,
+    # SYS_STATUS the GPS unhealthy, and arming is denied (PX4 preflight / ArduPilot prearm).
+    gps_lock_s: float = 0.0
     speedup: float = 1.0
     sim_rate_hz: float = 50.0
     seed: int = 0
@@ -432,6 +439,7 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
                     jitter_ms=fa.number("jitter_ms", 0.0, minimum=0.0),
                     std_m=fa.number("std_m", 0.0, minimum=0.0),
                     correlation_s=fa.number("correlation_s", 0.0, minimum=0.0),
+                    sensor=fa.choice("sensor", SENSORS, "gps"),
                 )
             )
             fa.finish()
@@ -450,6 +458,7 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
             wind_ned_m_s=top.vector3("wind_ned_m_s", (0.0, 0.0, 0.0), allow_two=True),
             wind_gust_std_m_s=top.number("wind_gust_std_m_s", 0.0, minimum=0.0),
             wind_rejection_s=top.number("wind_rejection_s", 1.0, minimum=0.0, maximum=60.0),
+            gps_lock_s=top.number("gps_lock_s", 0.0, minimum=0.0, maximum=3600.0),
             speedup=top.number("speedup", 1.0),
             sim_rate_hz=top.number("sim_rate_hz", 50.0),
             seed=top.integer("seed", 0, minimum=0, maximum=2**31 - 1),

@@ -121,7 +121,8 @@ class Simulator:
         self.gcs_link: Link | None = None
         self._links_of: list[list[Link]] = [[] for _ in range(n)]
         self._timed_faults = sorted(
-            (f for f in cfg.faults if f.kind in ("link_silent", "motor_failure")), key=lambda f: f.at_s
+            (f for f in cfg.faults if f.kind in ("link_silent", "motor_failure", "sensor_failure")),
+            key=lambda f: f.at_s,
         )
         self._vehicle_faults: dict[int, LinkFault] = {}
         self._task: asyncio.Task[None] | None = None
@@ -465,6 +466,8 @@ class Simulator:
                 sid = self.autopilots[i].system_id
                 if fault.kind == "link_silent":
                     self.silence(sid)
+                elif fault.kind == "sensor_failure":
+                    self.by_system_id[sid].fail_sensor(fault.sensor)
                 else:
                     self.fail_motors(sid)
         for ap in self.autopilots:

@@ -62,12 +62,24 @@ def sensors_present(ap: Autopilot) -> int:
     return int(SENSORS_PRESENT | (_S.MAV_SYS_STATUS_GEOFENCE if fenced else 0))
 
 
+_SENSOR_BITS = {
+    "gps": _S.MAV_SYS_STATUS_SENSOR_GPS,
+    "mag": _S.MAV_SYS_STATUS_SENSOR_3D_MAG,
+    "baro": _S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+    "accel": _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "gyro": _S.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+}
+
+
 def sensor_health(ap: Autopilot) -> int:
     # The geofence counts as healthy unless breached, set or not (as ArduPilot reports it;
     # MAVProxy's fence module reads a cleared bit as a breach).
     health = int(SENSORS_PRESENT | (0 if ap.fence_breached else _S.MAV_SYS_STATUS_GEOFENCE))
     if ap.crashed or ap.motor_failed:
         health &= ~(_S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _S.MAV_SYS_STATUS_PREARM_CHECK)
+    bad = ap.failed_sensors if ap.gps_fixed else ap.failed_sensors | {"gps"}
+    for sensor in bad:  # a failed sensor, or no GNSS fix yet: unhealthy, and not armable
+        health &= ~(int(_SENSOR_BITS[sensor]) | _S.MAV_SYS_STATUS_PREARM_CHECK)
     return health
 
 
@@ -185,7 +197,7 @@ def build_message(
         return enc.encode(
             _S.MAVLink_gps_raw_int_message(
                 t_ms * 1000,
-                _S.GPS_FIX_TYPE_3D_FIX,
+                _S.GPS_FIX_TYPE_3D_FIX if ap.gps_fixed else _S.GPS_FIX_TYPE_NO_FIX,
                 round(snap.lat_deg[i] * 1e7),
                 round(snap.lon_deg[i] * 1e7),
                 round(snap.alt_m[i] * 1000),
@@ -193,7 +205,7 @@ def build_message(
                 120,
                 int(np.hypot(*snap.local_velocity[i][:2]) * 100),
                 65535,
-                12,
+                12 if ap.gps_fixed else 0,
                 h_acc=round(snap.h_acc_m[i] * 1000),
                 v_acc=round(1.5 * snap.h_acc_m[i] * 1000),
             )
