@@ -147,8 +147,9 @@ def test_the_documented_example_file_loads(tmp_path: Path) -> None:
     f.write_text(example)
     cfg = load_config(f)
     assert cfg.system_ids == (1, 2)
-    assert len(cfg.obstacles) == 5 and len(cfg.faults) == 5
+    assert len(cfg.obstacles) == 5 and len(cfg.faults) == 7
     assert cfg.faults[2].correlation_s == 5.0  # the time-correlated GPS noise row
+    assert (cfg.faults[5].kind, cfg.faults[5].sensor, cfg.faults[6].at_s) == ("sensor_failure", "mag", 60.0)
     assert cfg.failsafe.geofence_radius_m == 300 and cfg.signing_key is not None
 
 
