@@ -314,3 +314,39 @@ async def test_mavsdk_mission_raw_flies_an_ardupilot_mission_with_home_at_item_z
             truth = sim.truth(1)
             assert np.hypot(truth.position_ned_m[0], truth.position_ned_m[1]) < 0.6  # RTL: landed at home
             assert truth.position_ned_m[2] == 0.0 and not truth.crashed
+
+
+@pytest.mark.parametrize(("flavour", "hold_mode", "rtl_mode"), [("px4", "AUTO.LOITER", "AUTO.RTL"),
+                                                               ("ardupilot", "BRAKE", "RTL")])  # fmt: skip
+async def test_mavsdk_hold_and_return_to_launch(flavour: str, hold_mode: str, rtl_mode: str) -> None:
+    # MAVSDK 4.1 asks ArduPilot Copter for BRAKE when told to hold, PX4 for AUTO.LOITER.
+    port = free_udp_port()
+    cfg = SimConfig(vehicles=(VehicleConfig(1, flavour),), ports=PortsConfig(base_port=port), speedup=SPEEDUP)  # type: ignore[arg-type]
+    async with Simulator(cfg) as sim:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            action = ActionAsync(system)
+            telemetry = TelemetryAsync(system)
+            assert await _first(telemetry.subscribe_health_all_ok(), bool, 10.0)
+            await action.arm()
+            await action.takeoff()
+            assert await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 2.0, 20.0)
+            lat, lon = _plan_point(cfg.home, 12.0, 0.0)
+            here = await _first(telemetry.subscribe_position(), lambda p: True, 5.0)
+            await action.goto_location(lat, lon, here.absolute_altitude_m, float("nan"))
+            assert await _first(
+                telemetry.subscribe_position(),
+                lambda p: p.latitude_deg > cfg.home.lat_deg + 5 / 111_320,
+                20.0,
+            )
+            await action.hold()
+            assert sim.truth(1).mode == hold_mode
+            await asyncio.sleep(4.0 / SPEEDUP)
+            assert np.linalg.norm(sim.truth(1).velocity_ned_m_s) < 0.3  # holding
+            await action.return_to_launch()
+            assert sim.truth(1).mode == rtl_mode
+            assert await _first(telemetry.subscribe_armed(), lambda a: not a, 60.0) is False
+            assert np.hypot(*sim.truth(1).position_ned_m[:2]) < 0.6 and not sim.truth(1).crashed
