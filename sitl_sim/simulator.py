@@ -569,8 +569,15 @@ class Simulator:
     def _snapshot(self, now: float, need_ranges: bool) -> Snapshot:
         f = self.fleet
         world = f.position_ned_m
+        velocity = f.velocity_ned_m_s
         if self.gps_noise_std_m.any():
-            world = world + self.advance_gps_error(now)
+            error = self.advance_gps_error(now)
+            world = world + error
+            # A time-correlated error drifts back at -e / tau on average: the smooth part of its
+            # rate, which a navigation filter's velocity carries too (white noise has none).
+            tau = self.gps_correlation_s
+            rate = np.where(tau > 0.0, 1.0 / np.where(tau > 0.0, tau, 1.0), 0.0)
+            velocity = velocity - rate[:, None] * error
         lat, lon, alt = self.origins.geodetic(world)
         home_alt = self._home_alts()
         ranges = None
@@ -582,7 +589,7 @@ class Simulator:
         return Snapshot(
             time_boot_ms=round(self.clock_s() * 1000),
             local_ned_m=self.origins.local_from_world(world),
-            local_velocity=self.origins.local_velocity(f.velocity_ned_m_s),
+            local_velocity=self.origins.local_velocity(velocity),
             lat_deg=lat,
             lon_deg=lon,
             alt_m=alt,

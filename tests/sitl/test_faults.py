@@ -95,3 +95,21 @@ async def test_time_correlated_gps_noise_has_its_std_and_correlation_time(make_s
     sim.set_gps_noise(None, 1.5)
     white = np.array([sim.advance_gps_error(200.0 + k * dt).copy() for k in range(400)]).reshape(400, -1)
     assert abs(np.mean(white[:-1] * white[1:]) / np.mean(white * white)) < 0.05
+
+
+async def test_correlated_gps_noise_shows_in_the_reported_velocity_too(make_sim: Factory) -> None:
+    # The reported velocity carries the error's mean drift back (-e / tau): a hovering vehicle's
+    # reported position and velocity move together, as a navigation filter's do.
+    sim, client = await make_sim(config(vehicles=1, position_rate_hz=10.0))
+    sim.set_gps_noise(None, 2.0, correlation_s=4.0)
+    before = len(client.messages)
+    await sim.advance(20.0)
+    lpn = [m for m in client.messages[before:] if m.get_type() == "LOCAL_POSITION_NED"]
+    x = np.array([m.x for m in lpn])
+    vx = np.array([m.vx for m in lpn])
+    assert 0.2 < float(np.std(vx)) < 1.0  # about 2 m / 4 s
+    assert np.corrcoef(x - x.mean(), vx)[0, 1] < -0.9  # velocity error = -(position error) / tau
+    sim.set_gps_noise(None, 2.0)  # white: the velocity stays clean
+    before = len(client.messages)
+    await sim.advance(5.0)
+    assert max(abs(m.vx) for m in client.messages[before:] if m.get_type() == "LOCAL_POSITION_NED") < 1e-6
