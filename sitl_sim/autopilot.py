@@ -216,13 +216,18 @@ class Autopilot:
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
         }
-        self.params = ParamStore(vehicle.flavour, vehicle.system_id, config.failsafe)
+        kept = None if config.param_dir is None else config.param_dir / f"vehicle{vehicle.system_id}.parm"
+        self.params = ParamStore(vehicle.flavour, vehicle.system_id, config.failsafe, kept)
+        for warning in self.params.load_warnings:
+            log.warning("sitl_sim: %s", warning)
         self.flavour = vehicle.flavour
         self.missions = MissionServer(
             self.send, vehicle.flavour == "px4", self._home_geodetic, self._mission_changed
         )
         self.mission_arrived_s: float | None = None  # when the current item's position was reached
         self.mission_landing = False  # the current NAV_LAND item is descending
+        if self.params.failsafe is not config.failsafe:
+            self._apply_params()  # values kept from an earlier run
 
     # ------------------------------------------------------------------ helpers
     @property

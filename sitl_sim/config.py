@@ -167,6 +167,9 @@ class SimConfig:
     max_accel_m_s2: float = 8.0
     max_speed_m_s: float = 20.0
     signing_key: bytes | None = None
+    # A directory of per-vehicle parameter files (vehicle<id>.parm, "NAME VALUE" lines, as
+    # MAVProxy and PX4's SITL keep them): read at start, rewritten after every PARAM_SET.
+    param_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.vehicles:
@@ -450,6 +453,14 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
             if not kp.is_absolute() and base_dir is not None:
                 kp = base_dir / kp
             key = read_signing_key(kp)
+        param_dir: Path | None = None
+        raw_dir = top.raw("param_dir", None)
+        if raw_dir is not None:
+            if not isinstance(raw_dir, str) or not raw_dir:
+                top.fail("param_dir", "expected a directory path")
+            param_dir = Path(raw_dir)
+            if not param_dir.is_absolute() and base_dir is not None:
+                param_dir = base_dir / param_dir
         cfg = SimConfig(
             vehicles=vehicles,
             home=home,
@@ -473,6 +484,7 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
             max_accel_m_s2=top.number("max_accel_m_s2", 8.0),
             max_speed_m_s=top.number("max_speed_m_s", 20.0),
             signing_key=key,
+            param_dir=param_dir,
         )
         top.finish()
     except MissionError as err:

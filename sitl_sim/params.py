@@ -27,12 +27,15 @@ setting; :meth:`ParamStore.set` says so, for a STATUSTEXT.
 from __future__ import annotations
 
 import math
+import os
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from sitl_sim.config import FailsafeConfig
+from swarmctl.errors import ParamsError
 
 __all__ = ["INT8", "INT16", "INT32", "REAL32", "ParamStore", "SetResult", "parse_param_id"]
 
@@ -249,12 +252,48 @@ def _ardupilot_cast(value: float, kind: int) -> float:
 class ParamStore:
     """One vehicle's parameters: values by index, the config they set, and set semantics."""
 
-    def __init__(self, flavour: str, system_id: int, fs: FailsafeConfig) -> None:
+    def __init__(self, flavour: str, system_id: int, fs: FailsafeConfig, path: Path | None = None) -> None:
         self.px4 = flavour == "px4"
         self.specs = _PX4 if self.px4 else _ARDUPILOT
         self.failsafe = fs
         self.values = [float(s.get(fs, system_id)) for s in self.specs]
         self._index = {s.name: k for k, s in enumerate(self.specs)}
+        self.path = path
+        self.load_warnings: list[str] = []
+        if path is not None and path.exists():
+            self._load(path)
+
+    def _load(self, path: Path) -> None:
+        """Values kept from an earlier run ("NAME VALUE" lines), applied as sets; a line that
+        is not one, or names no parameter of this autopilot, is reported and skipped."""
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise ParamsError(f"{path}: cannot read the parameter file: {err}") from None
+        for n, line in enumerate(text.splitlines(), 1):
+            words = line.split("#", 1)[0].replace(",", " ").split()
+            if not words:
+                continue
+            try:
+                name, value = words[0], float(words[1])
+            except (IndexError, ValueError):
+                self.load_warnings.append(f"{path}:{n}: expected NAME VALUE")
+                continue
+            k = self._index.get(name)
+            if k is None or not math.isfinite(value):
+                self.load_warnings.append(f"{path}:{n}: {name} is not a parameter of this vehicle")
+                continue
+            kind = self.specs[k].kind
+            wire = _float_bits(int(value)) if self.px4 and kind == INT32 else value
+            self.set(name, wire, kind, save=False)
+
+    def save(self) -> None:
+        if self.path is not None:
+            lines = [f"{s.name} {v:.9g}" for s, v in zip(self.specs, self.values, strict=True)]
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.path.with_name(self.path.name + ".tmp")  # replaced whole: never half written
+            tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+            os.replace(tmp, self.path)
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -276,7 +315,7 @@ class ParamStore:
     def value(self, name: str) -> float:
         return self.values[self._index[name]]
 
-    def set(self, name: str, wire_value: float, wire_kind: int) -> SetResult:
+    def set(self, name: str, wire_value: float, wire_kind: int, save: bool = True) -> SetResult:
         """A PARAM_SET of ``name`` (module docstring): store it, apply it, say what to answer."""
         k = self._index.get(name)
         if k is None:
@@ -291,6 +330,8 @@ class ParamStore:
                 return SetResult(None)  # AP_Param::set_float ignores it
             value = _ardupilot_cast(wire_value, spec.kind)
         self.values[k] = value
+        if save:
+            self.save()
         applied = self._apply(spec, value)
         if applied is None:
             return SetResult(k, f"{name}={value:g} stored, not simulated")  # fits a STATUSTEXT

@@ -153,3 +153,19 @@ async def test_ftp_requests_are_refused_at_once(make_sim: Factory) -> None:
         10,
     )  # NAK FileNotFound
     assert (ack[0], ack[3], ack[5]) == (8, 128, 2)  # ACK of ResetSessions
+
+
+async def test_parameters_kept_in_a_file_per_vehicle_come_back_next_run(make_sim: Factory, tmp_path) -> None:
+    sim, client = await make_sim(config(vehicles=2, flavour="ardupilot", param_dir=tmp_path))
+    client.send(mavlink.MAVLink_param_set_message(1, 1, b"RTL_ALT", 2500.0, INT32))
+    await sim.advance(0.2)
+    saved = (tmp_path / "vehicle1.parm").read_text().splitlines()
+    assert "RTL_ALT 2500" in saved and len(saved) == len(sim.by_system_id[1].params)
+    (tmp_path / "vehicle2.parm").write_text("FS_GCS_ENABLE 1\nNOT_A_PARAM 3\nbroken\n")
+    sim2, _client2 = await make_sim(config(vehicles=2, flavour="ardupilot", param_dir=tmp_path))
+    assert sim2.by_system_id[1].params.value("RTL_ALT") == 2500.0
+    assert sim2.by_system_id[1].fs.rtl_alt_m == 25.0  # and the behaviour follows from the start
+    ap2 = sim2.by_system_id[2]
+    assert ap2.fs.ardupilot_gcs_failsafe == "rtl"
+    assert [w.split(": ", 1)[1] for w in ap2.params.load_warnings] == [
+        "NOT_A_PARAM is not a parameter of this vehicle", "expected NAME VALUE"]  # fmt: skip
