@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from sitl_sim.battery import Battery
 from sitl_sim.codec import Timesync, mavlink, timesync_target
 from sitl_sim.config import SimConfig, VehicleConfig
 from sitl_sim.flavours import Behaviour, Profile, make_profile
@@ -171,7 +172,8 @@ class Autopilot:
         self.motor_failed = False
         self.link_silent = False
         self.crash_reported = False
-        self.battery_used_s = 0.0
+        self.battery = Battery(config.battery_flight_time_s, config.failsafe.ardupilot_batt_capacity_mah)
+        self.battery_due: tuple[float, Behaviour] | None = None  # PX4: the action after COM_FAIL_ACT_T
         self.rtl_down = 0.0
         self.setpoint: Setpoint | None = None  # the last one taken
         # Setpoint stream bookkeeping (PX4 wants a stream before OFFBOARD, both time out).
@@ -437,6 +439,8 @@ class Autopilot:
                 return DENIED
             self.armed = True
             self.armed_at_s = self.now_s
+            fs = self.fs
+            self.battery.armed_now(fs.px4_bat_low_thr, fs.px4_bat_crit_thr, fs.px4_bat_emergen_thr)
             self.ground_since_s = self.now_s
             self.fleet.motors_on[self.index] = True
             if self._on_ground():
@@ -1028,6 +1032,7 @@ class Autopilot:
                 self.statustext("Crashed: vehicle down", mavlink.MAV_SEVERITY_EMERGENCY)
             return
         self._check_gcs_link()
+        self._check_battery()
         self.missions.update(now_s)
         on_ground = self._on_ground()
         if not self.armed:
@@ -1129,6 +1134,47 @@ class Autopilot:
             self.landed_state = LandedState.LANDING
         else:
             self._set_behaviour(action)
+
+    def _check_battery(self) -> None:
+        """The battery failsafe (sitl_sim/battery.py has the sources)."""
+        fs, b = self.fs, self.battery
+        b.capacity_mah = fs.ardupilot_batt_capacity_mah
+        if self.battery_due is not None and self.now_s >= self.battery_due[0]:
+            action = self.battery_due[1]
+            self.battery_due = None
+            if self.armed and self.behaviour is Behaviour.HOLD:
+                self._failsafe(action)
+        if self.profile.name == "px4":
+            event = b.px4_update(self.armed, fs.px4_bat_low_thr, fs.px4_bat_crit_thr, fs.px4_bat_emergen_thr,
+                                 fs.px4_low_bat_act)  # fmt: skip
+        else:
+            event = b.ardupilot_update(
+                self.now_s, self.armed, fs.ardupilot_batt_low_volt, fs.ardupilot_batt_crt_volt,
+                fs.ardupilot_batt_low_mah, fs.ardupilot_batt_crt_mah, fs.ardupilot_batt_low_timer_s,
+                fs.ardupilot_batt_fs_low_act, fs.ardupilot_batt_fs_crt_act,
+            )  # fmt: skip
+        if event is None:
+            return
+        severity = mavlink.MAV_SEVERITY_CRITICAL if event.level >= 2 else mavlink.MAV_SEVERITY_WARNING
+        if event.action is None:
+            self.statustext(event.text, severity)
+            return
+        action = Behaviour.LAND if event.action == "land" else Behaviour.RTL
+        if self.profile.name != "px4" and self._on_ground():
+            self.statustext(f"{event.text}: disarming", severity)  # Copter::should_disarm_on_failsafe
+            self.disarm("Battery failsafe: disarmed")
+            return
+        if self.behaviour is action or (action is Behaviour.RTL and self.behaviour is Behaviour.LAND):
+            self.statustext(event.text, severity)
+            return
+        delay = self.fs.px4_fail_act_s if self.profile.name == "px4" and self.fs.px4_fail_act_s > 0.1 else 0.0
+        if delay:
+            self.statustext(f"{event.text}: hold, {action.value} in {delay:g} s", severity)
+            self._failsafe(Behaviour.HOLD)
+            self.battery_due = (self.now_s + delay, action)
+            return
+        self.statustext(f"{event.text}: {action.value}", severity)
+        self._failsafe(action)
 
     def _check_fence(self) -> None:
         radius = self.fs.geofence_radius_m

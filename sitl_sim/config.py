@@ -126,6 +126,19 @@ class FailsafeConfig:
     # (Commander::handleAutoDisarm, 2 s by default); ArduPilot's LAND disarms on land_complete.
     land_detect_s: float = 1.0
     px4_disarm_land_s: float = 2.0  # COM_DISARM_LAND
+    # Battery failsafe (sitl_sim/battery.py), each autopilot's defaults; set them over PARAM_SET.
+    px4_bat_low_thr: float = 0.15  # BAT_LOW_THR
+    px4_bat_crit_thr: float = 0.07  # BAT_CRIT_THR
+    px4_bat_emergen_thr: float = 0.05  # BAT_EMERGEN_THR
+    px4_low_bat_act: int = 0  # COM_LOW_BAT_ACT: 0 warning, 2 land, 3 return at critical / land at emergency
+    ardupilot_batt_capacity_mah: float = 3300.0  # BATT_CAPACITY
+    ardupilot_batt_low_volt: float = 10.5  # BATT_LOW_VOLT (Copter; the 4S pack here never gets there)
+    ardupilot_batt_crt_volt: float = 0.0  # BATT_CRT_VOLT (0 off)
+    ardupilot_batt_low_mah: float = 0.0  # BATT_LOW_MAH (0 off)
+    ardupilot_batt_crt_mah: float = 0.0  # BATT_CRT_MAH (0 off)
+    ardupilot_batt_low_timer_s: float = 10.0  # BATT_LOW_TIMER
+    ardupilot_batt_fs_low_act: int = 0  # BATT_FS_LOW_ACT: 0 none, 1 land, 2 RTL, ...
+    ardupilot_batt_fs_crt_act: int = 0  # BATT_FS_CRT_ACT
     takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT, used when NAV_TAKEOFF gives none
     rtl_alt_m: float = 10.0  # above home
     geofence_radius_m: float | None = None
@@ -153,6 +166,7 @@ class SimConfig:
     # The GNSS receiver's time to a 3-D fix after boot: until then GPS_RAW_INT reports no fix,
     # SYS_STATUS the GPS unhealthy, and arming is denied (PX4 preflight / ArduPilot prearm).
     gps_lock_s: float = 0.0
+    battery_flight_time_s: float = 1800.0  # armed time from full to empty
     speedup: float = 1.0
     sim_rate_hz: float = 50.0
     seed: int = 0
@@ -470,6 +484,7 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
             wind_gust_std_m_s=top.number("wind_gust_std_m_s", 0.0, minimum=0.0),
             wind_rejection_s=top.number("wind_rejection_s", 1.0, minimum=0.0, maximum=60.0),
             gps_lock_s=top.number("gps_lock_s", 0.0, minimum=0.0, maximum=3600.0),
+            battery_flight_time_s=top.number("battery_flight_time_s", 1800.0, minimum=1.0, maximum=1e6),
             speedup=top.number("speedup", 1.0),
             sim_rate_hz=top.number("sim_rate_hz", 50.0),
             seed=top.integer("seed", 0, minimum=0, maximum=2**31 - 1),

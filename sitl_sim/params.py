@@ -103,6 +103,15 @@ def _enum(name: str, table: dict[str, int]) -> Setter:
     return put
 
 
+def _choice(name: str, values: tuple[int, ...]) -> Setter:
+    """An enum parameter kept as its number; values the simulator does not fly are refused."""
+
+    def put(fs: FailsafeConfig, value: float) -> FailsafeConfig | None:
+        return _with(fs, name, int(value)) if math.isfinite(value) and int(value) in values else None
+
+    return put
+
+
 def _fence_limit(name: str) -> Setter:
     """PX4 GF_MAX_HOR_DIST / GF_MAX_VER_DIST: 0 (or less) switches that limit off."""
 
@@ -164,6 +173,15 @@ _PX4: tuple[_Spec, ...] = (
     _Spec(
         "MPC_Z_VEL_MAX_UP", REAL32, lambda fs, _: fs.climb_speed_m_s, _field("climb_speed_m_s", positive=True)
     ),
+    _Spec("BAT_LOW_THR", REAL32, lambda fs, _: fs.px4_bat_low_thr, _field("px4_bat_low_thr")),
+    _Spec("BAT_CRIT_THR", REAL32, lambda fs, _: fs.px4_bat_crit_thr, _field("px4_bat_crit_thr")),
+    _Spec("BAT_EMERGEN_THR", REAL32, lambda fs, _: fs.px4_bat_emergen_thr, _field("px4_bat_emergen_thr")),
+    _Spec(
+        "COM_LOW_BAT_ACT",
+        INT32,
+        lambda fs, _: float(fs.px4_low_bat_act),
+        _choice("px4_low_bat_act", (0, 2, 3)),
+    ),
 )
 
 _ARDUPILOT: tuple[_Spec, ...] = (
@@ -222,6 +240,38 @@ _ARDUPILOT: tuple[_Spec, ...] = (
         _field("climb_speed_m_s", scale=100.0, positive=True),
     ),  # cm/s
     _Spec("DISARM_DELAY", INT8, lambda fs, _: fs.disarm_preflight_s, _field("disarm_preflight_s")),
+    _Spec(
+        "BATT_CAPACITY",
+        INT32,
+        lambda fs, _: fs.ardupilot_batt_capacity_mah,
+        _field("ardupilot_batt_capacity_mah", positive=True),
+    ),
+    _Spec(
+        "BATT_LOW_VOLT", REAL32, lambda fs, _: fs.ardupilot_batt_low_volt, _field("ardupilot_batt_low_volt")
+    ),
+    _Spec(
+        "BATT_CRT_VOLT", REAL32, lambda fs, _: fs.ardupilot_batt_crt_volt, _field("ardupilot_batt_crt_volt")
+    ),
+    _Spec("BATT_LOW_MAH", REAL32, lambda fs, _: fs.ardupilot_batt_low_mah, _field("ardupilot_batt_low_mah")),
+    _Spec("BATT_CRT_MAH", REAL32, lambda fs, _: fs.ardupilot_batt_crt_mah, _field("ardupilot_batt_crt_mah")),
+    _Spec(
+        "BATT_LOW_TIMER",
+        INT8,
+        lambda fs, _: fs.ardupilot_batt_low_timer_s,
+        _field("ardupilot_batt_low_timer_s"),
+    ),
+    _Spec(
+        "BATT_FS_LOW_ACT",
+        INT8,
+        lambda fs, _: float(fs.ardupilot_batt_fs_low_act),
+        _choice("ardupilot_batt_fs_low_act", (0, 1, 2, 3, 4, 6, 7)),
+    ),
+    _Spec(
+        "BATT_FS_CRT_ACT",
+        INT8,
+        lambda fs, _: float(fs.ardupilot_batt_fs_crt_act),
+        _choice("ardupilot_batt_fs_crt_act", (0, 1, 2, 3, 4, 6, 7)),
+    ),
 )
 
 _FENCE = ("FENCE_ENABLE", "FENCE_RADIUS", "FENCE_ALT_MAX")

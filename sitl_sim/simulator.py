@@ -473,7 +473,7 @@ class Simulator:
         for ap in self.autopilots:
             ap.tick(now)
             if ap.armed:
-                ap.battery_used_s += self.dt_s
+                ap.battery.used_s += self.dt_s
         f.advance(self.dt_s)
         cmd = f.command()
         wind = np.asarray(self.config.wind_ned_m_s, dtype=np.float64)

@@ -50,9 +50,6 @@ CAPABILITIES = (
     | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )  # only what is implemented (no MAVLink FTP)
-_FULL_MV = 16800  # 4S LiPo, full
-_EMPTY_MV = 13200
-_FLIGHT_TIME_S = 1800.0  # battery lasts half an hour of armed time
 _GRAVITY = 9.81
 
 
@@ -99,8 +96,15 @@ class Snapshot:
     h_acc_m: FloatArray  # (N,) the GNSS position error reported in GPS_RAW_INT.h_acc (1 sigma)
 
 
-def _battery_fraction(ap: Autopilot) -> float:
-    return max(0.0, 1.0 - ap.battery_used_s / _FLIGHT_TIME_S)
+def _charge_state(ap: Autopilot) -> int:
+    """MAV_BATTERY_CHARGE_STATE: PX4 from the remaining charge's level, ArduPilot from its
+    latched failsafe (no EMERGENCY)."""
+    fs, b = ap.fs, ap.battery
+    if ap.profile.name == "px4":
+        level = b.px4_level(fs.px4_bat_low_thr, fs.px4_bat_crit_thr, fs.px4_bat_emergen_thr)
+    else:
+        level = b.level
+    return int(_S.MAV_BATTERY_CHARGE_STATE_OK) + level
 
 
 def heartbeat(ap: Autopilot) -> Any:
@@ -146,14 +150,14 @@ def build_message(
     if name == "HEARTBEAT":
         return enc.encode(heartbeat(ap))
     if name == "SYS_STATUS":
-        frac = _battery_fraction(ap)
+        frac = ap.battery.remaining
         return enc.encode(
             _S.MAVLink_sys_status_message(
                 sensors_present(ap),
                 sensors_present(ap),
                 sensor_health(ap),
                 200,
-                int(_EMPTY_MV + (_FULL_MV - _EMPTY_MV) * frac),
+                ap.battery.voltage_mv,
                 1000 if ap.armed else 100,
                 int(frac * 100),
                 0,
@@ -177,8 +181,8 @@ def build_message(
         yaw_wrapped = (yaw + math.pi) % (2 * math.pi) - math.pi
         return enc.encode(_S.MAVLink_attitude_message(t_ms, roll, pitch, yaw_wrapped, 0.0, 0.0, 0.0))
     if name == "BATTERY_STATUS":
-        frac = _battery_fraction(ap)
-        mv = int(_EMPTY_MV + (_FULL_MV - _EMPTY_MV) * frac)
+        frac = ap.battery.remaining
+        mv = ap.battery.voltage_mv
         cells = [mv // 4] * 4 + [65535] * 6
         return enc.encode(
             _S.MAVLink_battery_status_message(
@@ -190,7 +194,8 @@ def build_message(
                 1000 if ap.armed else 100,
                 -1,
                 -1,
-                int(frac * 100),
+                round(frac * 100),
+                charge_state=_charge_state(ap),
             )
         )
     if name == "GPS_RAW_INT":
