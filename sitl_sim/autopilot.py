@@ -45,6 +45,7 @@ FAILED: int = mavlink.MAV_RESULT_FAILED
 _FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS, _FTP_ACK, _FTP_NAK = 1, 2, 128, 129
 _FTP_PATH_OPCODES = frozenset({3, 4, 6, 8, 9, 10, 11, 12, 13, 14})  # list, open, create, remove, ..., CRC
 _FTP_ERR_INVALID_SESSION, _FTP_ERR_FILE_NOT_FOUND = 4, 10
+_PX4_ONLY_STREAMS = frozenset({"ALTITUDE", "ODOMETRY"})
 _MISSION_MESSAGES = ("MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT",
                      "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
                      "MISSION_ACK")  # fmt: skip
@@ -74,6 +75,7 @@ STREAM_DEFAULTS_HZ: dict[str, float] = {
     "GPS_GLOBAL_ORIGIN": 0.2,
     "SYSTEM_TIME": 1.0,
     "ALTITUDE": 1.0,  # PX4 only (ArduPilot does not send it)
+    "ODOMETRY": 0.0,  # PX4 only, off on a ground station's link until asked for (30 Hz onboard)
     "LOCAL_POSITION_NED": -1.0,  # -1: use config.position_rate_hz
     "GLOBAL_POSITION_INT": -1.0,
     "OBSTACLE_DISTANCE": -2.0,  # -2: use config.range_sensor_rate_hz
@@ -88,6 +90,7 @@ MSG_IDS: dict[str, int] = {
     "GPS_GLOBAL_ORIGIN": 49,
     "SYSTEM_TIME": 2,
     "ALTITUDE": 141,
+    "ODOMETRY": 331,
     "BATTERY_STATUS": 147,
     "AUTOPILOT_VERSION": 148,
     "EXTENDED_SYS_STATE": 245,
@@ -564,7 +567,7 @@ class Autopilot:
         if not _finite(msgid, interval_us):
             return DENIED
         k = STREAM_INDEX.get(int(msgid))
-        if k is None or (STREAMS[k] == "ALTITUDE" and self.profile.name != "px4"):
+        if k is None or (STREAMS[k] in _PX4_ONLY_STREAMS and self.profile.name != "px4"):
             return UNSUPPORTED
         if interval_us == -1:
             self.rates_hz[k] = 0.0

@@ -241,6 +241,22 @@ def build_message(
         rel = amsl - float(snap.home_alt_m[i])
         local = -float(snap.local_ned_m[i][2])
         return enc.encode(_S.MAVLink_altitude_message(t_ms * 1000, amsl, amsl, local, rel, rel, rel))
+    if name == "ODOMETRY":
+        # PX4 streams/ODOMETRY.hpp: the estimate in LOCAL_NED, velocity in the body frame (FRD).
+        p = snap.local_ned_m[i]
+        v = snap.local_velocity[i]
+        yaw = float(ap.fleet.yaw_rad[i])
+        c, sn = math.cos(yaw), math.sin(yaw)
+        q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        unknown = [math.nan] + [0.0] * 20  # covariance not given
+        return enc.encode(
+            _S.MAVLink_odometry_message(
+                t_ms * 1000, _S.MAV_FRAME_LOCAL_NED, _S.MAV_FRAME_BODY_FRD,
+                float(p[0]), float(p[1]), float(p[2]), q,
+                c * v[0] + sn * v[1], -sn * v[0] + c * v[1], float(v[2]), 0.0, 0.0, 0.0, unknown, unknown,
+                estimator_type=_S.MAV_ESTIMATOR_TYPE_AUTOPILOT,
+            )
+        )  # fmt: skip
     if name == "MISSION_CURRENT":
         return enc.encode(_S.MAVLink_mission_current_message(ap.missions.current, len(ap.missions.mission())))
     if name == "GPS_GLOBAL_ORIGIN":

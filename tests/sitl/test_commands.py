@@ -163,3 +163,18 @@ async def test_ardupilot_condition_yaw_turns_at_most_the_slew_limit_px4_unsuppor
     assert await client.command_ack(sim, 1, 115, 400.0, 0, 1, 0) == DENIED
     sim2, client2 = await make_sim(flavour="px4")
     assert await client2.command_ack(sim2, 1, 115, 90.0, 30.0, 1, 0) == UNSUPPORTED
+
+
+async def test_px4_sends_odometry_when_asked_ardupilot_refuses(make_sim: Factory) -> None:
+    sim, client = await make_sim(flavour="px4")
+    await fly_up(sim, client, 1, alt_m=4.0)
+    await sim.advance(1.0)
+    assert not any(m.get_type() == "ODOMETRY" for m in client.messages)  # off on a GCS link
+    assert await client.command_ack(sim, 1, SET_MESSAGE_INTERVAL, 331, 100_000) == ACCEPTED
+    await sim.advance(1.0)
+    odo = client.last("ODOMETRY", 1)
+    assert odo is not None and (odo.frame_id, odo.child_frame_id) == (mavlink.MAV_FRAME_LOCAL_NED, 12)
+    lpn = client.last("LOCAL_POSITION_NED", 1)
+    assert abs(odo.z - lpn.z) < 0.2 and math.isnan(odo.pose_covariance[0])
+    sim2, client2 = await make_sim(flavour="ardupilot")
+    assert await client2.command_ack(sim2, 1, SET_MESSAGE_INTERVAL, 331, 100_000) == UNSUPPORTED
