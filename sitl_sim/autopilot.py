@@ -918,6 +918,7 @@ class Autopilot:
         cruise_changed = self.params.failsafe.cruise_speed_m_s != self.fs.cruise_speed_m_s
         self.fs = self.params.failsafe
         self.profile = make_profile(self.flavour, self.fs)
+        self.battery.capacity_mah = self.fs.ardupilot_batt_capacity_mah
         if cruise_changed:
             self.cruise_speed_m_s = self.fs.cruise_speed_m_s
         i = self.index
@@ -1141,7 +1142,6 @@ class Autopilot:
     def _check_battery(self) -> None:
         """The battery failsafe (sitl_sim/battery.py has the sources)."""
         fs, b = self.fs, self.battery
-        b.capacity_mah = fs.ardupilot_batt_capacity_mah
         if self.battery_due is not None and self.now_s >= self.battery_due[0]:
             action = self.battery_due[1]
             self.battery_due = None

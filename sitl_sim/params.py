@@ -53,6 +53,7 @@ _PX4_OBL_ACTION = {"hold": 5, "land": 4, "rtl": 3}  # COM_OBL_RC_ACT (0-2 pilot 
 _PX4_DLL_ACTION = {"disabled": 0, "hold": 1, "rtl": 2, "land": 3}  # NAV_DLL_ACT
 _PX4_GF_ACTION = {"hold": 2, "rtl": 3, "land": 5}  # GF_ACTION (0 none, 1 warning, 4 terminate)
 _ARDUPILOT_GCS_ACTION = {"disabled": 0, "rtl": 1, "land": 5}  # FS_GCS_ENABLE
+_ARDUPILOT_BATT_ACTIONS = (0, 1, 2, 3, 4, 6, 7)  # BATT_FS_*_ACT values flown (sitl_sim/battery.py)
 _ARDUPILOT_FENCE_ACTION = {"rtl": 1, "land": 2, "hold": 4}  # FENCE_ACTION (4 = brake)
 
 Getter = Callable[[FailsafeConfig, int], float]
@@ -264,13 +265,13 @@ _ARDUPILOT: tuple[_Spec, ...] = (
         "BATT_FS_LOW_ACT",
         INT8,
         lambda fs, _: float(fs.ardupilot_batt_fs_low_act),
-        _choice("ardupilot_batt_fs_low_act", (0, 1, 2, 3, 4, 6, 7)),
+        _choice("ardupilot_batt_fs_low_act", _ARDUPILOT_BATT_ACTIONS),
     ),
     _Spec(
         "BATT_FS_CRT_ACT",
         INT8,
         lambda fs, _: float(fs.ardupilot_batt_fs_crt_act),
-        _choice("ardupilot_batt_fs_crt_act", (0, 1, 2, 3, 4, 6, 7)),
+        _choice("ardupilot_batt_fs_crt_act", _ARDUPILOT_BATT_ACTIONS),
     ),
 )
 
