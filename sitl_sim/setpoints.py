@@ -60,10 +60,6 @@ class Setpoint:
     yaw: float | None
     yaw_rate: float | None
 
-    @property
-    def velocity_only(self) -> bool:
-        return bool(np.isfinite(self.vel).any() and not np.isfinite(self.pos).any())
-
 
 @dataclass(frozen=True)
 class Decision:
@@ -225,14 +221,13 @@ def decode_global(
     raw_vel = np.array([m.vx, m.vy, m.vz], dtype=np.float64)  # type: ignore[attr-defined]
     raw_acc = np.array([m.afx, m.afy, m.afz], dtype=np.float64)  # type: ignore[attr-defined]
     nan3 = np.full(3, np.nan)
+    use_p = _group(mask, _POS_BITS)  # both: the position only when all three are used
     if px4:
-        use_p = bool(_bits(mask, _POS_BITS).all())  # all three or none
         vel = np.where(_bits(mask, _VEL_BITS), raw_vel, np.nan)
         acc = np.where(_bits(mask, _ACC_BITS), raw_acc, np.nan)
     else:
-        use_p = bool(_bits(mask, _POS_BITS).all())
-        vel = raw_vel if _bits(mask, _VEL_BITS).all() else nan3
-        acc = raw_acc if _bits(mask, _ACC_BITS).all() else nan3
+        vel = raw_vel if _group(mask, _VEL_BITS) else nan3
+        acc = raw_acc if _group(mask, _ACC_BITS) else nan3
         if use_p and np.isfinite(vel).all():
             acc = nan3  # position + velocity: the acceleration is dropped
     pos = nan3
