@@ -135,6 +135,8 @@ _FAR_M_S = 1e12
 # A Verlet neighbour list (GuardState) is built this much wider than the search needs,
 # and reused until a point has moved half the difference (bench/bench_guard.py).
 VERLET_SKIN = 0.2
+# Bearing errors below this sine are the edge's own half-space (_robust_bearing).
+_TINY_SIN = 1e-6
 # Relative slack on the relevance radius, so float rounding at the boundary never drops
 # an edge that could bind.
 _RADIUS_SLACK = 1.0 + 1e-9
@@ -879,7 +881,8 @@ def _guard_flat(
     # whose gap share exceeds g_need(X) is above X, the larger of the vehicle's speeds.
     x_i = np.maximum(np.minimum(cap, cmd_speed), speed)
     need_i = np.maximum(x_i, speed + a_max * tau) * tau + x_i * np.maximum(cap, speed) / (2.0 * a) + h
-    keep = np.where(is_veh, 0.5 * gap_full, gap_full) < need_i[src]
+    # (Every edge inside its margin: its bearing may need the robust treatment below.)
+    keep = (np.where(is_veh, 0.5 * gap_full, gap_full) < need_i[src]) | (gap_full < 0.0)
     if not all_active:
         keep |= is_veh & ~Af[dst]  # unguarded neighbours: judged in their frame below
     keep &= dist > 0.0  # coincident points have no direction to limit; the speed cap holds them
@@ -977,7 +980,90 @@ def _guard_flat(
         _project(c, s_src, s_seg, s_starts, s_owner, s_nrm, s_bound)
         _shrink(c, s_src, s_starts, s_owner, s_nrm, s_bound, cap)
 
+    # Inside a margin the seen bearing can be wrong by up to asin(U / d): keep the command
+    # apart for every bearing the uncertainties allow, or hold when they allow any.
+    unc_e = Uf[src] + np.where(is_veh, Uf[dst], 0.0)
+    if was is not None:
+        unc_e = unc_e + h * was
+    # (No credit for a neighbour seen receding: it recedes along the seen bearing only.)
+    inside = (gap_full - (h * was if was is not None else 0.0) < 0.0) & (unc_e > 0.0)
+    if not all_active:
+        inside &= ~is_veh | Af[dst]  # unguarded vehicles: in their frame, as above
+    if inside.any():
+        ci = inside.nonzero()[0]
+        held, coned = _robust_bearing(c, src[ci], _take(nrm, ci), np.minimum(unc_e[ci] / dist[ci], 1.0))
+        if held.size:
+            limit[held] = 0.0
+        if coned.size:
+            engaged_new = np.union1d(engaged_new, keys[ci[coned]])
+            _shrink(c, src, starts, owner, nrm, bound, cap)
+
     return c, Af & _differs(c, C), limit, engaged_new, over
+
+
+def _robust_bearing(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> tuple[IntArray, IntArray]:
+    """Keep each command (in place) apart from its object for every bearing within theta of ``nrm``.
+
+    A neighbour seen at distance d along ``n`` with positions uncertain by U in all may
+    truly lie up to ``theta = asin(U / d)`` off ``n``. Inside the margin the edge forbids
+    closing (``c . n <= 0``) for the seen bearing only; moving along or apart *as seen*
+    can close in truth (a pair 5 m apart, seen 3 m apart the other way, that creeps
+    apart in the view collides). So the command must stay in the cone of directions
+    within ``90 deg - theta`` of ``-n`` (an opening direction for every possible
+    bearing): each vehicle's command is projected on its cones in turn (the projection
+    on a convex cone never lengthens it) and held at zero if it still leaves one, and
+    wherever ``U >= d`` (any bearing possible; the robust constraint of a measurement-
+    robust barrier, Dean, Taylor, Cosner, Ames and Recht, "Guaranteeing safety of
+    learned perception modules via measurement-robust control barrier functions",
+    CoRL 2020). Returns the vehicles held and the edges (indices into ``src``) whose cone
+    changed a command.
+    """
+    unknown = sin_theta >= 1.0
+    held = np.unique(src[unknown])
+    for x in c:
+        x[held] = 0.0
+    # Below a microradian the cone is the edge's half-space, which the command meets already.
+    k = ~unknown & ~np.isin(src, held) & (sin_theta > _TINY_SIN)
+    idx = k.nonzero()[0]
+    changed = np.zeros(src.size, np.bool_)
+    if idx.size:
+        s = src[idx]
+        m = tuple(-x[idx] for x in nrm)  # the cone's axis: straight apart
+        tan_a = np.sqrt(1.0 - sin_theta[idx] ** 2) / sin_theta[idx]  # the cone's half-angle, 90 deg - theta
+        order = np.argsort(s, kind="stable")
+        first = np.ones(idx.size, np.bool_)
+        first[1:] = s[order][1:] != s[order][:-1]
+        rank = np.empty(idx.size, np.intp)
+        run_start = np.maximum.accumulate(np.where(first, np.arange(idx.size), 0))
+        rank[order] = np.arange(idx.size) - run_start
+        for r in range(int(rank.max()) + 1):  # one cone per vehicle at a time
+            e = (rank == r).nonzero()[0]
+            v = s[e]
+            axis = tuple(x[e] for x in m)
+            t = _dot(_take(c, v), axis)
+            perp = tuple(x[v] - t * y for x, y in zip(c, axis, strict=True))
+            rp = np.sqrt(_dot(perp, perp))
+            ka = tan_a[e]
+            out = rp > ka * t * (1.0 + 1e-12) + _RESIDUAL_M_S
+            if not out.any():
+                continue
+            changed[idx[e[out]]] = True
+            beta = np.maximum((ka * rp + t) / (1.0 + ka * ka), 0.0)[out]  # 0: in the polar cone
+            scale = ka[out] * beta / rp[out]
+            vo = v[out]
+            for x, y, p in zip(c, axis, perp, strict=True):
+                x[vo] = beta * y[out] + scale * p[out]
+        # A later cone can undo an earlier one's work: hold whoever still leaves a cone.
+        t = _dot(_take(c, s), m)
+        perp = tuple(x[s] - t * y for x, y in zip(c, m, strict=True))
+        rp = np.sqrt(_dot(perp, perp))
+        bad = np.unique(s[rp > tan_a * t * (1.0 + 1e-9) + 1e-9])
+        if bad.size:
+            for x in c:
+                x[bad] = 0.0
+            held = np.union1d(held, bad)
+    changed |= np.isin(src, held)
+    return held, changed.nonzero()[0]
 
 
 @functools.cache

@@ -42,6 +42,7 @@ def fly(
     positions: np.ndarray, velocities: np.ndarray, law: Law, params: GuardParams, *,
     latency_s: float, period_s: float, duration_s: float, obstacles: np.ndarray | None = None,
     active: np.ndarray | None = None, substeps: int = 4, stateful: bool = True, pipeline: bool = False,
+    seen_error_m: np.ndarray | None = None, uncertainty_m: np.ndarray | None = None,
 ) -> Flight:
     pos = np.array(positions, dtype=float)
     vel = np.array(velocities, dtype=float)
@@ -61,8 +62,10 @@ def fly(
     track: list[tuple[np.ndarray, np.ndarray]] = []
     for _ in range(round(duration_s / period_s)):
         track.append((pos, vel))
-        cmd = law(pos, vel)
-        res = guard(pos, vel, cmd, guarded, obstacles=obstacles, active=active, state=state)
+        seen = pos if seen_error_m is None else pos + seen_error_m  # a constant (correlated) position error
+        cmd = law(seen, vel)
+        res = guard(seen, vel, cmd, guarded, obstacles=obstacles, active=active, state=state,
+                    uncertainty_m=uncertainty_m)
         results.append(res)
         sent = res.velocity if active is None else np.where(active[:, None], res.velocity, cmd)
         in_flight.append((t + latency_s - 1e-9, sent.copy()))
@@ -216,6 +219,64 @@ def test_random_flock_with_random_commands_never_collides(seed, dims, latency) -
         assert flight.min_distance_m >= params.min_separation_m - TOL_M
         assert flight.min_obstacle_m >= params.min_separation_m - TOL_M
         tick[0] = 0
+
+
+def test_pair_seen_the_wrong_way_round_inside_its_noise_margin_holds() -> None:
+    # Truly 5 m apart along x; position errors of 4 m each show them 3 m apart the other
+    # way round. Creeping apart as seen would close them in truth: with 4 m of uncertainty
+    # each any bearing is possible, so both hold.
+    pos = np.array([[0.0, 0.0], [5.0, 0.0]])
+    err = np.array([[4.0, 0.0], [-4.0, 0.0]])
+    apart_as_seen = np.array([[1.0, 0.3], [-1.0, -0.3]])
+    flight = fly(pos, np.zeros_like(pos), constant(apart_as_seen), P, latency_s=0.1, period_s=0.05,
+                 duration_s=10.0, seen_error_m=err, uncertainty_m=np.array([4.0, 4.0]))
+    assert flight.min_distance_m >= 5.0 - TOL_M
+    assert all(np.all(r.velocity == 0.0) and np.all(r.speed_limit_m_s == 0.0) for r in flight.results)
+
+
+def test_inside_the_margin_with_the_bearing_known_to_30_degrees_creeps_within_the_cone() -> None:
+    # Seen 3.5 m apart (inside the 2 m + 1.75 m margin) with 1.75 m of uncertainty in all:
+    # the true bearing is within 30 deg of the seen one, so the command may lean at most
+    # 60 deg off straight apart.
+    res = guard(np.array([[0.0, 0.0], [3.5, 0.0]]), np.zeros((2, 2)), np.array([[0.0, 1.0], [0.0, 1.0]]),
+                P, uncertainty_m=np.array([0.875, 0.875]))
+    v = res.velocity
+    assert np.all(v[:, 1] > 0.0)  # the sideways wish survives in part ...
+    off = np.degrees(np.arctan2(np.abs(v[:, 1]), np.array([-1.0, 1.0]) * v[:, 0]))
+    assert np.all(off <= 60.0 + 1e-6)  # ... leaning at most 60 deg off straight apart
+    assert np.all(v[:, 0] * np.array([-1.0, 1.0]) > 0.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.0, 0.1, 0.3]))
+def test_flock_seen_through_constant_position_errors_never_collides_in_truth(seed, latency) -> None:
+    # Started inside its noise margins (4 m spacing, 2 m separation, 1-3 m of error each),
+    # the flock spreads out and drifts; the guard sees every vehicle off by an error within
+    # its uncertainty. The true distances stay at the separation or above.
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 7))
+    pos = np.array([[i % 3, i // 3] for i in range(n)], float) * 4.0
+    unc = rng.uniform(1.0, 3.0, n)
+    # Errors towards the flock's centre (give or take 30 deg): the seen flock is squeezed
+    # and turned inside out, which is when creeping apart as seen closes vehicles in truth.
+    to_c = pos.mean(axis=0) - pos
+    ang = np.arctan2(to_c[:, 1], to_c[:, 0]) + rng.uniform(-0.5, 0.5, n)
+    err = (unc * rng.uniform(0.7, 1.0, n))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    commands = [rng.normal(0.0, 1.0, pos.shape) for _ in range(12)]
+    tick = [0]
+
+    def law(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        # Spread out as seen (what a flock started too close asks for), plus a random drift.
+        tick[0] += 1
+        off = p[:, None] - p[None]
+        dist = np.maximum(np.linalg.norm(off, axis=-1, keepdims=True), 1e-9)
+        push = (off / dist * (dist < 8.0)).sum(axis=1)
+        out: np.ndarray = 2.0 * push + commands[(tick[0] // 20) % len(commands)]
+        return out
+
+    flight = fly(pos, np.zeros_like(pos), law, P, latency_s=latency, period_s=0.05, duration_s=12.0,
+                 seen_error_m=err, uncertainty_m=unc)
+    assert flight.min_distance_m >= P.min_separation_m - TOL_M
 
 
 @pytest.mark.parametrize("latency", [0.85, 1.0])
