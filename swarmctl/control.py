@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from swarmctl.estimator import CommandHistory, Estimate, predict
 from swarmctl.flocking import FlockOutput, compute
 from swarmctl.frames import GeoPoint, ned_from_geodetic
-from swarmctl.guard import GuardParams, GuardState, guard
+from swarmctl.guard import GuardParams, GuardState, guard, lost_run_s
 from swarmctl.link.autopilots import AutopilotProfile
 from swarmctl.link.clock import Clock
 from swarmctl.link.network import Network
@@ -53,6 +53,8 @@ FloatArray = NDArray[np.float64]
 _FENCE_LOOKAHEAD_S = 1.0
 # Sensed obstacle returns older than this are forgotten.
 _SENSED_MAX_AGE_S = 1.0
+# The loss rate the guard plans a run of lost setpoints for, at most (lost_run_s).
+_MAX_LOSS = 0.9
 
 
 @dataclass
@@ -428,10 +430,14 @@ class ControlLoop:
         pos2 = np.where(flying[:, None], est.now_ned_m[:, :2], _PARKED_NE_M + self._park_offsets)
         vel2 = np.where(flying[:, None], vel[:, :2], 0.0)
         part = active & have
+        # A setpoint stays in force while those after it are lost: the run the loss heard
+        # from each vehicle makes likely (the link assumed about as lossy each way).
+        lost = np.array([lost_run_s(min(fv.state.stats.recent_loss, _MAX_LOSS), self.period_s)
+                         for fv in self.vehicles])  # fmt: skip
         params = GuardParams(
             min_separation_m=fs.min_separation_m,
             max_decel_m_s2=fs.max_decel_m_s2,
-            delay_s=float(est.delay_s[part].max()) if part.any() else self.period_s,
+            delay_s=float((est.delay_s + lost)[part].max()) if part.any() else self.period_s,
             max_speed_m_s=self.mission.flocking.params.max_speed,
         )
         unc = np.where(flying, self._reported_uncertainty(est, fs.gnss_sigmas), 0.0)

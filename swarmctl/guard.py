@@ -98,6 +98,7 @@ __all__ = [
     "GuardState",
     "guard",
     "latency_speed_limit",
+    "lost_run_s",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -135,6 +136,8 @@ _FAR_M_S = 1e12
 # A Verlet neighbour list (GuardState) is built this much wider than the search needs,
 # and reused until a point has moved half the difference (bench/bench_guard.py).
 VERLET_SKIN = 0.2
+# The chance per command the guard accepts of a longer run of lost commands (lost_run_s).
+LOST_RUN_RISK = 1e-3
 # Bearing errors below this sine are the edge's own half-space (_robust_bearing).
 _TINY_SIN = 1e-6
 # Relative slack on the relevance radius, so float rounding at the boundary never drops
@@ -285,6 +288,24 @@ def latency_speed_limit(
     if v.ndim == 0:
         return float(v)
     return v
+
+
+def lost_run_s(loss: float, period_s: float, risk: float = LOST_RUN_RISK) -> float:
+    """How much longer a command may stay in force because the ones after it were lost.
+
+    A velocity setpoint stays in force until the next one arrives (PX4 and ArduPilot
+    alike, until their offboard/guarded timeouts), so with independent losses at a rate
+    ``loss`` a command is followed by a run of k lost ones with probability ``loss^k``:
+    the guard adds ``k period_s`` to its delay, k the shortest run longer than which has
+    a chance below ``risk`` (10 periods at 50 % loss, 6 at 30 %, 3 at 10 %). Without it,
+    a drone whose slowing commands are lost five times in a row (a 3 % chance at 50 %
+    loss) flies its older, faster command into the margin.
+    """
+    if not (0.0 <= loss < 1.0):
+        raise ValueError(f"loss must be in [0, 1), got {loss!r}")
+    if loss == 0.0:
+        return 0.0
+    return math.ceil(math.log(risk) / math.log(loss) - 1e-9) * period_s
 
 
 def _speed_limit(gap: FloatArray, tau: float, a: float) -> FloatArray:

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from swarmctl.errors import ParamsError
-from swarmctl.guard import GuardParams, GuardResult, GuardState, guard, latency_speed_limit
+from swarmctl.guard import GuardParams, GuardResult, GuardState, guard, latency_speed_limit, lost_run_s
 
 Law = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -43,11 +43,16 @@ def fly(
     latency_s: float, period_s: float, duration_s: float, obstacles: np.ndarray | None = None,
     active: np.ndarray | None = None, substeps: int = 4, stateful: bool = True, pipeline: bool = False,
     seen_error_m: np.ndarray | None = None, uncertainty_m: np.ndarray | None = None,
+    command_loss: float = 0.0, lost_run: bool = True, seed: int = 0,
 ) -> Flight:
+    """``command_loss``: each command is lost with that chance (the previous stays in force);
+    the guard is told of the run of losses to plan for (lost_run_s) unless ``lost_run`` is False."""
+    rng = np.random.default_rng(seed)
     pos = np.array(positions, dtype=float)
     vel = np.array(velocities, dtype=float)
     target = vel.copy()
-    guarded = replace(params, delay_s=latency_s + period_s)
+    extra = lost_run_s(command_loss, period_s) if lost_run else 0.0
+    guarded = replace(params, delay_s=latency_s + period_s + extra)
     state = GuardState(period_s if pipeline else None) if stateful else None
     in_flight: list[tuple[float, np.ndarray]] = []
     h = period_s / substeps
@@ -68,7 +73,8 @@ def fly(
                     uncertainty_m=uncertainty_m)
         results.append(res)
         sent = res.velocity if active is None else np.where(active[:, None], res.velocity, cmd)
-        in_flight.append((t + latency_s - 1e-9, sent.copy()))
+        if not (command_loss and rng.random() < command_loss):
+            in_flight.append((t + latency_s - 1e-9, sent.copy()))
         for _ in range(substeps):
             while in_flight and in_flight[0][0] <= t:
                 target = in_flight.pop(0)[1]
@@ -187,6 +193,29 @@ def test_flock_pushed_at_an_obstacle_stops_short(latency, dims) -> None:
     assert flight.min_obstacle_m >= P.min_separation_m - TOL_M
     assert flight.min_distance_m >= P.min_separation_m - TOL_M
     assert flight.min_obstacle_m < P.min_separation_m + 4.0  # they were pushed all the way
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_flock_pushed_at_an_obstacle_through_a_lossy_link_stops_short(seed) -> None:
+    # 70 % of the commands are lost, so a faster, older one can stay in force for several
+    # periods (planned for without lost_run_s, this flock comes 1.84 m from the obstacle):
+    # with the run of losses in its delay, the flock stops short of the obstacle.
+    params = GuardParams(min_separation_m=2.0, max_decel_m_s2=2.0, max_speed_m_s=8.0)
+    obstacle = np.zeros((1, 2))
+    pos = np.array([[i, j] for i in range(3) for j in range(3)], float) * 5.0 + 25.0
+    flight = fly(pos, np.zeros_like(pos), towards(obstacle[0], 8.0), params, latency_s=0.1, period_s=0.05,
+                 duration_s=30.0, obstacles=obstacle, command_loss=0.7, seed=seed)
+    assert flight.min_obstacle_m >= params.min_separation_m - TOL_M
+    assert flight.min_distance_m >= params.min_separation_m - TOL_M
+    assert flight.min_obstacle_m < params.min_separation_m + 4.0
+
+
+def test_lost_run_is_the_run_of_losses_longer_than_which_is_a_1e3_chance() -> None:
+    assert lost_run_s(0.0, 0.05) == 0.0
+    assert [round(lost_run_s(p, 0.1) / 0.1) for p in (0.1, 0.3, 0.5, 0.9)] == [3, 6, 10, 66]
+    assert 0.5 ** round(lost_run_s(0.5, 1.0)) <= 1e-3 < 0.5 ** (round(lost_run_s(0.5, 1.0)) - 1)
+    with pytest.raises(ValueError, match="loss"):
+        lost_run_s(1.0, 0.05)
 
 
 # --- a random flock, adversarial commands ---------------------------------------------------------

@@ -43,7 +43,7 @@ from swarmctl.experiment.scenario import episode_setup
 from swarmctl.experiment.sensing import CommandLink, Observation, ObservedSwarm, link_generators
 from swarmctl.experiment.spec import ExperimentSpec
 from swarmctl.flocking import RULES, FlockOutput, Scheme, compute
-from swarmctl.guard import GuardParams, GuardState, guard
+from swarmctl.guard import GuardParams, GuardState, guard, lost_run_s
 from swarmctl.sim.dynamics import DynamicsBackend, KinematicState, MulticopterDynamics, make_dynamics
 from swarmctl.sim.world import ObstacleField, WorldEdges, arrivals, drone_collisions
 from swarmctl.trace import Trace
@@ -207,7 +207,8 @@ class _GuardStep:
     drone braking or accelerating at ``max_decel_m_s2`` can add in that time
     (a age^2 / 2) + the position noise's sigma. Delay = the command's way to the drone
     (latency + jitter, when commands cross the link) + one update + the multicopter's
-    velocity time constant, unless ``guard.delay_s`` says otherwise.
+    velocity time constant + the run of lost commands a command may outlive
+    (:func:`swarmctl.guard.lost_run_s`), unless ``guard.delay_s`` says otherwise.
 
     Position noise counts as ``guard.noise_sigmas`` (k) x its sigma: a drone's 2-D error
     exceeds k sigma with probability exp(-k^2/2) (61% at k = 1, 1.1% at 3, 4e-6 at 5).
@@ -256,6 +257,7 @@ class _GuardStep:
             delay = dyn.dt + (dyn.time_constant_s if dyn.backend == "multicopter" else 0.0)
             if link.enabled and link.commands:
                 delay += (link.latency_ms + link.jitter_ms) / 1000.0
+                delay += lost_run_s(link.loss, dyn.dt)  # a command may outlive lost successors
         self.params = GuardParams(
             min_separation_m=min_separation if min_separation is not None else guard_separation(spec),
             max_decel_m_s2=g.max_decel_m_s2,

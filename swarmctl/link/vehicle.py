@@ -27,6 +27,10 @@ __all__ = ["GlobalPosition", "LinkStats", "SensedRanges", "VehicleState"]
 
 FloatArray = NDArray[np.float64]
 
+# LinkStats.recent_loss averages over about this many packets.
+LOSS_WINDOW = 100
+_KEEP = 1.0 - 1.0 / LOSS_WINDOW
+
 
 @dataclass
 class LinkStats:
@@ -35,6 +39,8 @@ class LinkStats:
     received: int = 0
     lost: int = 0
     rate_hz: float = 0.0
+    # The recent loss rate: an exponential average over about the last LOSS_WINDOW packets.
+    recent_loss: float = 0.0
     _last_seq: dict[int, int] = field(default_factory=dict)  # component id -> seq
     _window_start: float = 0.0
     _window_count: int = 0
@@ -47,6 +53,9 @@ class LinkStats:
             # A huge "gap" is almost always a reboot or a duplicate sender, not 200 losses.
             if gap < 128:
                 self.lost += gap
+                # gap misses then one arrival, each weighing 1 / LOSS_WINDOW
+                self.recent_loss = 1.0 - (1.0 - self.recent_loss) * _KEEP**gap
+        self.recent_loss *= _KEEP
         self._last_seq[component_id] = seq
         self._window_count += 1
         if now - self._window_start >= 1.0:

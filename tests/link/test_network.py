@@ -6,12 +6,14 @@ import asyncio
 import os
 from typing import Any
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarmctl.errors import LinkError
 from swarmctl.link.clock import ScaledClock
 from swarmctl.link.network import VELOCITY_TYPE_MASK, Network
+from swarmctl.link.vehicle import LinkStats
 from swarmctl.urls import UrlError, parse_url
 from tests.link.fake_vehicle import FakeVehicle, until
 
@@ -304,6 +306,22 @@ async def test_sequence_gaps_count_as_lost_packets():
         assert st.lost == 4
         assert st.quality == pytest.approx(2 / 6)
         fake.close()
+
+
+def test_recent_loss_follows_the_loss_of_the_last_hundred_packets_or_so():
+    st = LinkStats()
+    rng = np.random.default_rng(1)
+    seq = 0
+    for k in range(2000):
+        st.on_packet(1, seq % 256, float(k))
+        seq += 1 + int(rng.random() < 0.5) + int(rng.random() < 0.25)  # 1 in 2 misses one, 1 in 4 another
+    expected = 0.75 / 1.75  # misses per packet sent
+    assert st.recent_loss == pytest.approx(expected, abs=0.1)
+    for k in range(500):  # then a clean link: it forgets
+        st.on_packet(1, seq % 256, 2000.0 + k)
+        seq += 1
+    assert st.recent_loss < 0.01
+    assert st.lost > 1000  # the total is kept
 
 
 async def test_signing_accepts_signed_peer_rejects_unsigned_and_signs_outgoing():
