@@ -1028,62 +1028,72 @@ def _robust_bearing(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> t
     A neighbour seen at distance d along ``n`` with positions uncertain by U in all may
     truly lie up to ``theta = asin(U / d)`` off ``n``. Inside the margin the edge forbids
     closing (``c . n <= 0``) for the seen bearing only; moving along or apart *as seen*
-    can close in truth (a pair 5 m apart, seen 3 m apart the other way, that creeps
+    can close in truth (a pair 5 m apart, seen 3 m apart the other way round, that creeps
     apart in the view collides). So the command must stay in the cone of directions
-    within ``90 deg - theta`` of ``-n`` (an opening direction for every possible
-    bearing): each vehicle's command is projected on its cones in turn (the projection
-    on a convex cone never lengthens it) and held at zero if it still leaves one, and
-    wherever ``U >= d`` (any bearing possible; the robust constraint of a measurement-
-    robust barrier, Dean, Taylor, Cosner, Ames and Recht, "Guaranteeing safety of
-    learned perception modules via measurement-robust control barrier functions",
-    CoRL 2020). Returns the vehicles held and the edges (indices into ``src``) whose cone
-    changed a command.
+    within ``90 deg - theta`` of ``-n``, an opening direction for every possible bearing
+    (the robust constraint of a measurement-robust barrier: Dean, Taylor, Cosner, Ames and
+    Recht, "Guaranteeing safety of learned perception modules via measurement-robust
+    control barrier functions", CoRL 2020). A command outside some cone becomes its
+    projection on the one cone whose projection lies in all the vehicle's cones (that is
+    the projection on their intersection, so unique and independent of the order of
+    edges), else zero; wherever ``U >= d`` any bearing is possible and the vehicle holds.
+    Returns the vehicles held and the edges (indices into ``src``) that changed a command.
     """
     unknown = sin_theta >= 1.0
     held = np.unique(src[unknown])
-    for x in c:
-        x[held] = 0.0
     # Below a microradian the cone is the edge's half-space, which the command meets already.
     k = ~unknown & ~np.isin(src, held) & (sin_theta > _TINY_SIN)
     idx = k.nonzero()[0]
-    changed = np.zeros(src.size, np.bool_)
+    changed = np.isin(src, held)
     if idx.size:
-        s = src[idx]
-        m = tuple(-x[idx] for x in nrm)  # the cone's axis: straight apart
-        tan_a = np.sqrt(1.0 - sin_theta[idx] ** 2) / sin_theta[idx]  # the cone's half-angle, 90 deg - theta
-        order = np.argsort(s, kind="stable")
-        first = np.ones(idx.size, np.bool_)
-        first[1:] = s[order][1:] != s[order][:-1]
-        rank = np.empty(idx.size, np.intp)
-        run_start = np.maximum.accumulate(np.where(first, np.arange(idx.size), 0))
-        rank[order] = np.arange(idx.size) - run_start
-        for r in range(int(rank.max()) + 1):  # one cone per vehicle at a time
-            e = (rank == r).nonzero()[0]
-            v = s[e]
-            axis = tuple(x[e] for x in m)
-            t = _dot(_take(c, v), axis)
-            perp = tuple(x[v] - t * y for x, y in zip(c, axis, strict=True))
-            rp = np.sqrt(_dot(perp, perp))
-            ka = tan_a[e]
-            out = rp > ka * t * (1.0 + 1e-12) + _RESIDUAL_M_S
-            if not out.any():
-                continue
-            changed[idx[e[out]]] = True
-            beta = np.maximum((ka * rp + t) / (1.0 + ka * ka), 0.0)[out]  # 0: in the polar cone
-            scale = ka[out] * beta / rp[out]
-            vo = v[out]
-            for x, y, p in zip(c, axis, perp, strict=True):
-                x[vo] = beta * y[out] + scale * p[out]
-        # A later cone can undo an earlier one's work: hold whoever still leaves a cone.
-        t = _dot(_take(c, s), m)
-        perp = tuple(x[s] - t * y for x, y in zip(c, m, strict=True))
-        rp = np.sqrt(_dot(perp, perp))
-        bad = np.unique(s[rp > tan_a * t * (1.0 + 1e-9) + 1e-9])
-        if bad.size:
-            for x in c:
-                x[bad] = 0.0
-            held = np.union1d(held, bad)
-    changed |= np.isin(src, held)
+        order = idx[np.argsort(src[idx], kind="stable")]
+        s = src[order]
+        m = tuple(-x[order] for x in nrm)  # each cone's axis: straight apart
+        tan_a = np.sqrt(1.0 - sin_theta[order] ** 2) / sin_theta[order]  # tan(90 deg - theta)
+        starts, owner, seg = _segments(s)
+        count = _counts(starts, s.size)
+
+        def split(x: Vec, e: IntArray) -> tuple[FloatArray, FloatArray, Vec]:
+            """x's part along cone e's axis, the length of the rest, and the rest."""
+            axis = tuple(y[e] for y in m)
+            t = _dot(x, axis)
+            perp = tuple(xi - t * y for xi, y in zip(x, axis, strict=True))
+            return t, np.sqrt(_dot(perp, perp)), perp
+
+        def within(x: Vec, e: IntArray) -> BoolArray:
+            t, rp, _ = split(x, e)
+            return rp <= tan_a[e] * t * (1.0 + 1e-9) + 1e-12
+
+        every = np.arange(s.size)
+        cv = _take(c, s)
+        ok = within(cv, every)
+        out = ~np.logical_and.reduceat(ok, starts)  # vehicles outside one of their cones
+        if out.any():
+            t, rp, perp = split(cv, every)
+            beta = np.maximum((tan_a * rp + t) / (1.0 + tan_a * tan_a), 0.0)  # 0: in the polar cone
+            with np.errstate(invalid="ignore", divide="ignore"):
+                scale = np.where(rp > 0.0, tan_a * beta / rp, 0.0)
+            cand = tuple(beta * y + scale * p for y, p in zip(m, perp, strict=True))
+            cand = tuple(np.where(ok, x, q) for x, q in zip(cv, cand, strict=True))
+            feasible = np.ones(s.size, np.bool_)
+            for r in range(int(count.max())):  # each candidate against each cone of its vehicle
+                has = r < count[seg]
+                e = np.where(has, starts[seg] + r, every)
+                feasible &= ~has | within(cand, e)
+            miss = tuple(q - x for q, x in zip(cand, cv, strict=True))
+            cost = np.where(feasible, _dot(miss, miss), np.inf)
+            best = np.minimum.reduceat(cost, starts)
+            pick = np.full(owner.size, -1, np.intp)
+            hit = (cost == best[seg]) & feasible
+            pick[seg[hit]] = every[hit]  # any of equal cost: they are one point
+            rows, pk = owner[out], pick[out]
+            for x, q in zip(c, cand, strict=True):
+                x[rows] = np.where(pk >= 0, q[np.maximum(pk, 0)], 0.0)
+            none = owner[out & (pick < 0)]
+            held = np.union1d(held, none)
+            changed[order[out[seg]]] = True
+    for x in c:
+        x[held] = 0.0
     return held, changed.nonzero()[0]
 
 
