@@ -1003,16 +1003,10 @@ def _guard_flat(
 
     # Inside a margin the seen bearing can be wrong by up to asin(U / d): keep the command
     # apart for every bearing the uncertainties allow, or hold when they allow any.
-    unc_e = Uf[src] + np.where(is_veh, Uf[dst], 0.0)
-    if was is not None:
-        unc_e = unc_e + h * was
-    # (No credit for a neighbour seen receding: it recedes along the seen bearing only.)
-    inside = (gap_full - (h * was if was is not None else 0.0) < 0.0) & (unc_e > 0.0)
-    if not all_active:
-        inside &= ~is_veh | Af[dst]  # unguarded vehicles: in their frame, as above
-    if inside.any():
-        ci = inside.nonzero()[0]
-        held, coned = _robust_bearing(c, src[ci], _take(nrm, ci), np.minimum(unc_e[ci] / dist[ci], 1.0))
+    inside = _inside_margin(gap_full, was, h, Uf, src, dst, is_veh, Af, all_active)
+    if inside is not None:
+        ci, unc_e = inside
+        held, coned = _robust_bearing(c, src[ci], _take(nrm, ci), np.minimum(unc_e / dist[ci], 1.0))
         if held.size:
             limit[held] = 0.0
         if coned.size:
@@ -1020,6 +1014,29 @@ def _guard_flat(
             _shrink(c, src, starts, owner, nrm, bound, cap)
 
     return c, Af & _differs(c, C), limit, engaged_new, over
+
+
+def _inside_margin(gap_full: FloatArray, was: BoolArray | None, h: float, Uf: FloatArray, src: IntArray,
+                   dst: IntArray, is_veh: BoolArray, Af: BoolArray, all_active: bool,
+                   ) -> tuple[IntArray, FloatArray] | None:
+    """The edges inside their margin (hysteresis included) with an uncertain bearing, and their U.
+
+    No credit there for a neighbour seen receding: it recedes along the seen bearing only.
+    None when there are none (the usual case: one comparison over the edges).
+    """
+    inside = gap_full < h * was if was is not None else gap_full < 0.0
+    if not inside.any():
+        return None
+    ci = inside.nonzero()[0]
+    unc_e = Uf[src[ci]] + np.where(is_veh[ci], Uf[dst[ci]], 0.0)
+    if was is not None:
+        unc_e = unc_e + h * was[ci]
+    keep = unc_e > 0.0
+    if not all_active:
+        keep &= ~is_veh[ci] | Af[dst[ci]]  # unguarded vehicles: in their frame, as the edges judge them
+    if not keep.any():
+        return None
+    return ci[keep], unc_e[keep]
 
 
 def _robust_bearing(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> tuple[IntArray, IntArray]:
