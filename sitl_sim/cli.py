@@ -12,13 +12,12 @@ import asyncio
 import contextlib
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from swarmctl.errors import MissionError, UserError
+from swarmctl.schema import show
 
 __all__ = ["build_parser", "config_from_args", "main"]
 
@@ -75,30 +74,23 @@ def _floats(text: str, count: int, option: str) -> list[float]:
     try:
         values = [float(x) for x in text.split(",")]
     except ValueError:
-        raise MissionError(option, f"expected {count} comma-separated numbers, got {text!r}") from None
+        raise MissionError(option, f"expected {count} comma-separated numbers, got {show(text)}") from None
     if len(values) != count:
-        raise MissionError(option, f"expected {count} comma-separated numbers, got {text!r}")
+        raise MissionError(option, f"expected {count} comma-separated numbers, got {show(text)}")
     return values
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
     """Merge options over the file's dict form and validate it into a SimConfig."""
-    from sitl_sim.config import config_from_dict
+    from sitl_sim.config import config_from_dict, read_config_data
 
     data: dict[str, Any] = {}
     source = None
     base_dir = None
     if args.config:
+        # a regular file of at most 4 MiB, strict UTF-8 YAML, not empty (swarmctl.files)
         path = Path(args.config)
-        try:
-            loaded = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError) as err:
-            raise MissionError("(file)", f"cannot read: {err}", str(path)) from None
-        except yaml.YAMLError as err:
-            raise MissionError("(file)", f"invalid YAML: {err}".splitlines()[0], str(path)) from None
-        if loaded is not None and not isinstance(loaded, dict):
-            raise MissionError("(top level)", "expected a mapping", str(path))
-        data = dict(loaded or {})
+        data = read_config_data(path)
         source = str(path)
         base_dir = path.parent
     if args.vehicles is not None or "vehicles" not in data:
@@ -120,7 +112,10 @@ def config_from_args(args: argparse.Namespace) -> Any:
         if args.system_id_start is not None:
             spec["system_id_start"] = args.system_id_start
         data["vehicles"] = spec
-    ports = dict(data.get("ports") or {})
+    # the file's own ports/faults are merged only when they have the right shape; anything
+    # else stays as it is for config_from_dict to name in one line
+    file_ports = data.get("ports") or {}
+    ports = dict(file_ports) if isinstance(file_ports, Mapping) else file_ports
     for key, value in (
         ("base_port", args.base_port),
         ("shared_port", args.shared_port),
@@ -128,7 +123,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         ("target_host", args.target_host),
         ("bind_host", args.bind_host),
     ):
-        if value is not None:
+        if value is not None and isinstance(ports, dict):
             ports[key] = value
     if ports:
         data["ports"] = ports
@@ -146,7 +141,10 @@ def config_from_args(args: argparse.Namespace) -> Any:
         data["home"] = {"lat_deg": lat, "lon_deg": lon, "alt_m": alt}
     if args.wind:
         data["wind_ned_m_s"] = _floats(args.wind, 3, "--wind")
-    faults = list(data.get("faults") or [])
+    raw_faults = data.get("faults") or []
+    if not isinstance(raw_faults, list):
+        return config_from_dict(data, source, base_dir)
+    faults = list(raw_faults)
     if args.loss is not None or args.latency_ms is not None or args.jitter_ms is not None:
         faults.append(
             {
@@ -234,8 +232,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = config_from_args(args)
-        if not (args.log_rate > 0):
-            raise MissionError("--log-rate", f"must be > 0, got {args.log_rate}")
+        if not 0 < args.log_rate <= 1000:
+            raise MissionError("--log-rate", f"must be in (0, 1000], got {args.log_rate:g}")
         asyncio.run(_serve(config, args.quiet, args.log, args.log_rate, args.stop_on_stdin_eof))
     except UserError as err:
         print(f"sitl-sim: error: {err}", file=sys.stderr)

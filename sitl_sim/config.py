@@ -16,12 +16,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from swarmctl.errors import MissionError
+from swarmctl.errors import FileError, MissionError
+from swarmctl.files import KEY_LIMIT, YAML_LIMIT, read_bytes_bounded, read_yaml_bounded
 from swarmctl.frames import GeoPoint
 from swarmctl.obstacles import Shape, parse_obstacles
-from swarmctl.schema import Section, check_sequence, check_vector3, describe
+from swarmctl.schema import (
+    MAX_DISTANCE_M,
+    Section,
+    check_sequence,
+    check_vector3,
+    describe,
+)
+from swarmctl.sitl_settings import (
+    ARDUPILOT_GCS_LOSS_ACTIONS,
+    FAILSAFE_ACTIONS,
+    FAILSAFE_SETTINGS,
+    FAULT_SETTINGS,
+    PORT_SETTINGS,
+    PX4_GCS_LOSS_ACTIONS,
+    WORLD_SETTINGS,
+    read_settings,
+)
 
 __all__ = [
     "FailsafeConfig",
@@ -31,19 +46,19 @@ __all__ = [
     "VehicleConfig",
     "config_from_dict",
     "load_config",
+    "read_config_data",
     "read_signing_key",
 ]
 
 Flavour = Literal["px4", "ardupilot"]
 FLAVOURS: tuple[str, ...] = ("px4", "ardupilot")
-FAILSAFE_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
-# Ground-station loss actions: PX4 NAV_DLL_ACT (0 disabled, 1 hold, 2 rtl, 3 land) and
-# ArduPilot FS_GCS_ENABLE (0 disabled, 1 rtl, 5 land).
-PX4_GCS_LOSS_ACTIONS: tuple[str, ...] = ("disabled", "hold", "rtl", "land")
-ARDUPILOT_GCS_LOSS_ACTIONS: tuple[str, ...] = ("disabled", "rtl", "land")
+# FAILSAFE_ACTIONS, PX4_GCS_LOSS_ACTIONS, ARDUPILOT_GCS_LOSS_ACTIONS: swarmctl.sitl_settings,
+# whose tables of the file's scalar settings and bounds `swarmctl check` shares.
 FAULT_KINDS: tuple[str, ...] = ("link", "gps_noise", "link_silent", "motor_failure", "sensor_failure")
 # What sensor_failure can break (SYS_STATUS bits; GNSS also takes the position fix with it).
 SENSORS: tuple[str, ...] = ("gps", "mag", "baro", "accel", "gyro")
+
+MAX_WIND_M_S = 100.0     # steady wind, each axis
 
 # The PX4 SITL default (Zurich); ArduPilot's CMAC would do as well.
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)
@@ -304,9 +319,12 @@ def read_signing_key(path: str | Path) -> bytes:
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8").strip()
-    except (OSError, UnicodeDecodeError) as err:
-        raise MissionError("signing_key_file", f"cannot read {p}: {err}") from None
+        raw = read_bytes_bounded(p, limit_bytes=KEY_LIMIT, what="signing key file")
+        text = raw.decode("utf-8").strip()
+    except FileError as err:
+        raise MissionError("signing_key_file", f"cannot read {err}") from None
+    except UnicodeDecodeError:
+        raise MissionError("signing_key_file", f"{p} is not text: 64 hex digits or a passphrase") from None
     if not text:
         raise MissionError("signing_key_file", f"{p} is empty")
     try:
@@ -320,7 +338,7 @@ def read_signing_key(path: str | Path) -> bytes:
 def _geopoint(r: Section, default: GeoPoint) -> GeoPoint:
     lat = r.number("lat_deg", default.lat_deg, minimum=-90.0, maximum=90.0)
     lon = r.number("lon_deg", default.lon_deg, minimum=-180.0, maximum=180.0)
-    alt = r.number("alt_m", default.alt_m)
+    alt = r.number("alt_m", default.alt_m, minimum=-500.0, maximum=10_000.0)
     r.finish()
     return GeoPoint(lat, lon, alt)
 
@@ -334,8 +352,8 @@ def _vehicles(value: Any, source: str | None) -> tuple[VehicleConfig, ...]:
                 VehicleConfig(
                     system_id=r.integer("system_id", i + 1, minimum=1, maximum=255),
                     flavour=r.choice("flavour", FLAVOURS, "px4"),  # type: ignore[arg-type]
-                    start_ned_m=r.vector3("start_ned_m", (0.0, 0.0, 0.0), allow_two=True),
-                    origin_offset_ned_m=r.vector3("origin_offset_ned_m", (0.0, 0.0, 0.0), allow_two=True),
+                    start_ned_m=_position(r, "start_ned_m"),
+                    origin_offset_ned_m=_position(r, "origin_offset_ned_m"),
                 )
             )
             r.finish()
@@ -360,7 +378,7 @@ def _vehicles(value: Any, source: str | None) -> tuple[VehicleConfig, ...]:
             r.fail("flavour", f"entry {i}: expected px4 or ardupilot, got {f!r}")
     lay = _sub(r, "layout")
     kind = lay.choice("type", ("grid", "line", "circle"), "grid")
-    spacing = lay.number("spacing_m", 5.0, minimum=1e-3)
+    spacing = lay.number("spacing_m", 5.0, minimum=1e-3, maximum=1000.0)
     lay.finish()
     offsets = r.raw("origin_offsets_ned_m", None)
     if offsets is not None and (
@@ -374,16 +392,23 @@ def _vehicles(value: Any, source: str | None) -> tuple[VehicleConfig, ...]:
         off = (0.0, 0.0, 0.0)
         if offsets is not None and offsets[i] is not None:
             off = check_vector3(offsets[i], f"{r.field('origin_offsets_ned_m')}[{i}]", source, allow_two=True)
+            _bounded(off, f"{r.field('origin_offsets_ned_m')}[{i}]", source)
         out.append(VehicleConfig(first + i, flavours[i], starts[i], off))  # type: ignore[arg-type]
     return tuple(out)
 
 
-def _host(pr: Section, key: str) -> str:
-    # null, an empty string (or any other empty value) means the default
-    host = pr.raw(key, None) or "127.0.0.1"
-    if not isinstance(host, str):
-        pr.fail(key, f"expected a host name or address, got {describe(host)}")
-    return host
+def _position(r: Section, key: str) -> tuple[float, float, float]:
+    value = r.vector3(key, (0.0, 0.0, 0.0), allow_two=True)
+    _bounded(value, r.field(key), r.source)
+    return value
+
+
+def _bounded(value: tuple[float, float, float], field_name: str, source: str | None) -> None:
+    for i, x in enumerate(value):
+        if abs(x) > MAX_DISTANCE_M:
+            raise MissionError(
+                f"{field_name}[{i}]", f"must be within ±{MAX_DISTANCE_M:g} m, got {x:g}", source
+            )
 
 
 def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None = None) -> SimConfig:
@@ -399,47 +424,10 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
         specs = top.raw("obstacles", None)
         shapes = tuple(parse_obstacles(specs)) if specs is not None else ()
         pr = _sub(top, "ports")
-        ports = PortsConfig(
-            base_port=pr.integer("base_port", 14540, minimum=0, maximum=65535),
-            shared_port=pr.optional_integer("shared_port", minimum=0, maximum=65535),
-            gcs_port=pr.optional_integer("gcs_port", minimum=0, maximum=65535),
-            target_host=_host(pr, "target_host"),
-            bind_host=_host(pr, "bind_host"),
-        )
+        ports = PortsConfig(**read_settings(pr, PORT_SETTINGS, PortsConfig()))
         pr.finish()
         fr = _sub(top, "failsafe")
-        d = FailsafeConfig()
-        failsafe = FailsafeConfig(
-            px4_offboard_loss_s=fr.number("px4_offboard_loss_s", d.px4_offboard_loss_s, minimum=0.0),
-            px4_offboard_loss_action=fr.choice(
-                "px4_offboard_loss_action", FAILSAFE_ACTIONS, d.px4_offboard_loss_action
-            ),
-            px4_offboard_stream_s=fr.number("px4_offboard_stream_s", d.px4_offboard_stream_s, minimum=0.0),
-            px4_dl_loss_s=fr.integer("px4_dl_loss_s", d.px4_dl_loss_s, minimum=1, maximum=3600),
-            px4_dl_loss_action=fr.choice("px4_dl_loss_action", PX4_GCS_LOSS_ACTIONS, d.px4_dl_loss_action),
-            px4_fail_act_s=fr.number("px4_fail_act_s", d.px4_fail_act_s, minimum=0.0),
-            px4_dll_except=fr.integer("px4_dll_except", d.px4_dll_except, minimum=0, maximum=31),
-            ardupilot_guided_timeout_s=fr.number(
-                "ardupilot_guided_timeout_s", d.ardupilot_guided_timeout_s, minimum=0.0
-            ),
-            ardupilot_gcs_failsafe=fr.choice(
-                "ardupilot_gcs_failsafe", ARDUPILOT_GCS_LOSS_ACTIONS, d.ardupilot_gcs_failsafe
-            ),
-            ardupilot_gcs_timeout_s=fr.number(
-                "ardupilot_gcs_timeout_s", d.ardupilot_gcs_timeout_s, minimum=0.0, exclusive_minimum=True
-            ),
-            ardupilot_gcs_system_id=fr.integer(
-                "ardupilot_gcs_system_id", d.ardupilot_gcs_system_id, minimum=1, maximum=255
-            ),
-            disarm_preflight_s=fr.number("disarm_preflight_s", d.disarm_preflight_s, minimum=0.0),
-            land_detect_s=fr.number("land_detect_s", d.land_detect_s, minimum=0.0, maximum=60.0),
-            px4_disarm_land_s=fr.number("px4_disarm_land_s", d.px4_disarm_land_s, minimum=0.0, maximum=60.0),
-            takeoff_alt_m=fr.number("takeoff_alt_m", d.takeoff_alt_m, minimum=0.1),
-            rtl_alt_m=fr.number("rtl_alt_m", d.rtl_alt_m, minimum=0.0),
-            geofence_radius_m=fr.optional_number("geofence_radius_m", minimum=0.0),
-            geofence_max_alt_m=fr.optional_number("geofence_max_alt_m", minimum=0.0),
-            geofence_action=fr.choice("geofence_action", FAILSAFE_ACTIONS, d.geofence_action),
-        )
+        failsafe = FailsafeConfig(**read_settings(fr, FAILSAFE_SETTINGS, FailsafeConfig()))
         fr.finish()
         faults = []
         # null, [] (or any other empty value) means no faults
@@ -450,20 +438,17 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
                 FaultConfig(
                     kind=fa.choice("kind", FAULT_KINDS),
                     vehicle=fa.optional_integer("vehicle", minimum=1, maximum=255),
-                    at_s=fa.number("at_s", 0.0, minimum=0.0),
-                    loss_fraction=fa.number("loss_fraction", 0.0, minimum=0.0, maximum=1.0),
-                    latency_ms=fa.number("latency_ms", 0.0, minimum=0.0),
-                    jitter_ms=fa.number("jitter_ms", 0.0, minimum=0.0),
-                    std_m=fa.number("std_m", 0.0, minimum=0.0),
-                    correlation_s=fa.number("correlation_s", 0.0, minimum=0.0),
                     sensor=fa.choice("sensor", SENSORS, "gps"),
+                    **read_settings(fa, FAULT_SETTINGS, FaultConfig("link")),
                 )
             )
             fa.finish()
         key: bytes | None = None
         key_file = top.raw("signing_key_file", None)
         if key_file is not None:
-            kp = Path(str(key_file))
+            if not isinstance(key_file, str) or not key_file:
+                top.fail("signing_key_file", f"expected a file name, got {describe(key_file)}")
+            kp = Path(key_file)
             if not kp.is_absolute() and base_dir is not None:
                 kp = base_dir / kp
             key = read_signing_key(kp)
@@ -475,31 +460,19 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
             param_dir = Path(raw_dir)
             if not param_dir.is_absolute() and base_dir is not None:
                 param_dir = base_dir / param_dir
+        scalars = read_settings(top, WORLD_SETTINGS, SimConfig(vehicles=vehicles))
         cfg = SimConfig(
             vehicles=vehicles,
             home=home,
             obstacles=shapes,
             obstacle_specs=tuple(specs or ()),
-            wind_ned_m_s=top.vector3("wind_ned_m_s", (0.0, 0.0, 0.0), allow_two=True),
-            wind_gust_std_m_s=top.number("wind_gust_std_m_s", 0.0, minimum=0.0),
-            wind_rejection_s=top.number("wind_rejection_s", 1.0, minimum=0.0, maximum=60.0),
-            gps_lock_s=top.number("gps_lock_s", 0.0, minimum=0.0, maximum=3600.0),
-            battery_flight_time_s=top.number("battery_flight_time_s", 1800.0, minimum=1.0, maximum=1e6),
-            speedup=top.number("speedup", 1.0),
-            sim_rate_hz=top.number("sim_rate_hz", 50.0),
-            seed=top.integer("seed", 0, minimum=0, maximum=2**31 - 1),
+            wind_ned_m_s=_wind(top),
             ports=ports,
             failsafe=failsafe,
             faults=tuple(faults),
-            position_rate_hz=top.number("position_rate_hz", 10.0),
-            collision_distance_m=top.number("collision_distance_m", 1.0),
-            range_sensor_max_m=top.number("range_sensor_max_m", 20.0),
-            range_sensor_rate_hz=top.number("range_sensor_rate_hz", 10.0, minimum=0.0),
-            time_constant_s=top.number("time_constant_s", 0.3),
-            max_accel_m_s2=top.number("max_accel_m_s2", 8.0),
-            max_speed_m_s=top.number("max_speed_m_s", 20.0),
             signing_key=key,
             param_dir=param_dir,
+            **scalars,
         )
         top.finish()
     except MissionError as err:
@@ -509,17 +482,28 @@ def config_from_dict(data: Any, source: str | None = None, base_dir: Path | None
     return cfg
 
 
+def _wind(top: Section) -> tuple[float, float, float]:
+    wind = top.vector3("wind_ned_m_s", (0.0, 0.0, 0.0), allow_two=True)
+    for i, w in enumerate(wind):
+        if abs(w) > MAX_WIND_M_S:
+            raise MissionError(f"{top.field('wind_ned_m_s')}[{i}]",
+                               f"must be within ±{MAX_WIND_M_S:g} m/s, got {w:g}", top.source)
+    return wind
+
+
+def read_config_data(path: str | Path) -> dict[str, Any]:
+    """The parsed YAML of a world/config file, not yet validated: a regular file of at
+    most 4 MiB, strict UTF-8, nested at most 64 deep, not empty, a mapping at the top."""
+    p = Path(path)
+    data = read_yaml_bounded(p, what="SITL config file", limit_bytes=YAML_LIMIT)
+    if data is None:
+        raise MissionError("file", "is empty; a config file needs at least `vehicles` (docs/sitl.md)", str(p))
+    if not isinstance(data, Mapping):
+        raise MissionError("(top level)", f"expected a mapping, got {describe(data)}", str(p))
+    return dict(data)
+
+
 def load_config(path: str | Path) -> SimConfig:
     """Read a YAML world/config file; one-line MissionError on any problem."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise MissionError("(file)", f"cannot read: {err}", str(p)) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark is not None else "(file)"
-        raise MissionError(where, f"invalid YAML: {getattr(err, 'problem', err)}", str(p)) from None
-    return config_from_dict(data, str(p), p.parent)
+    return config_from_dict(read_config_data(p), str(p), p.parent)

@@ -35,7 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from sitl_sim.config import FailsafeConfig
-from swarmctl.errors import ParamsError
+from swarmctl.errors import FileError, ParamsError
+from swarmctl.files import PARAMS_LIMIT, read_text_bounded
 
 __all__ = ["INT8", "INT16", "INT32", "REAL32", "ParamStore", "SetResult", "parse_param_id"]
 
@@ -317,10 +318,10 @@ class ParamStore:
     def _load(self, path: Path) -> None:
         """Values kept from an earlier run ("NAME VALUE" lines), applied as sets; a line that
         is not one, or names no parameter of this autopilot, is reported and skipped."""
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise ParamsError(f"{path}: cannot read the parameter file: {err}") from None
+        try:  # a regular file of at most 1 MiB, strict UTF-8 (swarmctl.files)
+            text = read_text_bounded(path, limit_bytes=PARAMS_LIMIT, what="parameter file")
+        except FileError as err:
+            raise ParamsError(str(err)) from None
         for n, line in enumerate(text.splitlines(), 1):
             words = line.split("#", 1)[0].replace(",", " ").split()
             if not words:

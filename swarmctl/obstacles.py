@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from swarmctl.errors import MissionError
+from swarmctl.schema import show
 
 __all__ = [
     "Box",
@@ -313,20 +314,20 @@ MAX_COORDINATE = 1e7
 
 def _number(value: Any, field_name: str, *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise MissionError(field_name, f"expected a number, got {value!r}")
+        raise MissionError(field_name, f"expected a number, got {show(value)}")
     x = float(value)
     if not math.isfinite(x):
-        raise MissionError(field_name, f"must be finite, got {value!r}")
+        raise MissionError(field_name, f"must be finite, got {show(value)}")
     if abs(x) > MAX_COORDINATE:
-        raise MissionError(field_name, f"must be within ±{MAX_COORDINATE:g}, got {value!r}")
+        raise MissionError(field_name, f"must be within ±{MAX_COORDINATE:g}, got {show(value)}")
     if positive and not x > 0.0:
-        raise MissionError(field_name, f"must be > 0, got {value!r}")
+        raise MissionError(field_name, f"must be > 0, got {show(value)}")
     return x
 
 
 def _pair(value: Any, field_name: str, *, positive: bool = False) -> FloatArray:
     if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 2:
-        raise MissionError(field_name, f"expected [x, y], got {value!r}")
+        raise MissionError(field_name, f"expected [x, y], got {show(value)}")
     return np.array(
         [_number(v, f"{field_name}[{i}]", positive=positive) for i, v in enumerate(value)]
     )
@@ -334,7 +335,7 @@ def _pair(value: Any, field_name: str, *, positive: bool = False) -> FloatArray:
 
 def _pairs(value: Any, field_name: str, minimum: int) -> FloatArray:
     if not isinstance(value, Sequence) or isinstance(value, str):
-        raise MissionError(field_name, f"expected a list of [x, y], got {value!r}")
+        raise MissionError(field_name, f"expected a list of [x, y], got {show(value)}")
     if len(value) < minimum:
         raise MissionError(field_name, f"needs at least {minimum} entries, got {len(value)}")
     return np.stack([_pair(v, f"{field_name}[{i}]") for i, v in enumerate(value)])
@@ -351,10 +352,10 @@ def parse_obstacle(spec: Any, field: str = "obstacles[0]") -> Shape:
 
 def _build(spec: Any, field: str) -> Shape:
     if not isinstance(spec, Mapping):
-        raise MissionError(field, f"expected a mapping with a 'type', got {spec!r}")
+        raise MissionError(field, f"expected a mapping with a 'type', got {show(spec)}")
     kind = spec.get("type")
     if not isinstance(kind, str) or kind not in _KEYS:
-        raise MissionError(f"{field}.type", f"expected one of {sorted(_KEYS)}, got {kind!r}")
+        raise MissionError(f"{field}.type", f"expected one of {sorted(_KEYS)}, got {show(kind)}")
     unknown = sorted(set(map(str, spec)) - _KEYS[kind])
     if unknown:
         raise MissionError(f"{field}.{unknown[0]}", f"unknown key for a {kind}")
@@ -397,5 +398,5 @@ def parse_obstacles(specs: Any, field: str = "obstacles") -> list[Shape]:
     if specs is None:
         return []
     if not isinstance(specs, Sequence) or isinstance(specs, str):
-        raise MissionError(field, f"expected a list of obstacles, got {specs!r}")
+        raise MissionError(field, f"expected a list of obstacles, got {show(specs)}")
     return [parse_obstacle(s, f"{field}[{i}]") for i, s in enumerate(specs)]

@@ -6,31 +6,86 @@ SITL's world/config files (``sitl_sim.config``). A :class:`Section` fetches a ke
 as a number / integer / string / bool / choice / list with range checks and,
 once read, rejects any key nobody asked for (suggesting the closest known one).
 Every failure is a :class:`~swarmctl.errors.MissionError` naming the full field
-path (``vehicles[2].system_id``) and the file, so a CLI prints one line.
+path (``vehicles[2].system_id``) and the file, so a CLI prints one line; a quoted
+value is cut to about 60 characters (:func:`clip`). The ``MAX_*`` bounds are the
+physical limits the mission, experiment and SITL schemas share (docs/mission-format.md,
+"Files and limits").
 """
 
 from __future__ import annotations
 
 import difflib
 import math
+import reprlib
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NoReturn, TypeVar
 
 from swarmctl.errors import MissionError
 
 __all__ = [
+    "MAX_ACCEL_M_S2",
+    "MAX_COUNT",
+    "MAX_DISTANCE_M",
+    "MAX_FRAMES",
+    "MAX_LATENCY_MS",
+    "MAX_RATE_HZ",
+    "MAX_SPEED_M_S",
+    "MAX_TIME_S",
     "MISSING",
     "Section",
     "check_integer",
     "check_number",
     "check_sequence",
     "check_vector3",
+    "clip",
     "describe",
     "fail",
+    "show",
     "suggestion",
 ]
 
 T = TypeVar("T")
+
+# Physical upper bounds shared by the schemas (a value beyond one is a typo, or an attack on
+# the arithmetic: 1e308 m/s overflows to inf in the first product).
+MAX_SPEED_M_S = 100.0          # speeds: multicopters fly well below 100 m/s
+MAX_ACCEL_M_S2 = 100.0         # accelerations and decelerations: ~10 g
+MAX_DISTANCE_M = 100_000.0     # positions, sizes, ranges, radii: 100 km
+MAX_TIME_S = 86_400.0          # timeouts, delays, fault times, correlation times: one day
+MAX_LATENCY_MS = 60_000.0      # link latency and jitter: one minute
+MAX_RATE_HZ = 1000.0           # loop, stream and sensor rates: 1 kHz
+MAX_COUNT = 1000               # vehicles per template, neighbours, weights' scale
+MAX_FRAMES = 10_000_000        # fast-time frames (a cap, a start frame)
+
+CLIP = 60                      # characters of a bad value quoted in a message
+
+
+def clip(text: str, limit: int = CLIP) -> str:
+    """``text`` cut to ``limit`` characters with an ellipsis, so an error quoting a 50 MB
+    value stays one short line."""
+    if len(text) <= limit:
+        return text
+    return text[: limit - 1] + "…"
+
+
+def show(value: Any) -> str:
+    """repr(value), cut to about 60 characters without building the whole repr of a huge
+    value; a huge integer is described by its size (Python refuses to print integers of
+    more than 4300 digits)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 200:
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    try:
+        return clip(_REPR.repr(value))
+    except ValueError:  # a huge integer inside a list
+        return f"a {type(value).__name__}"
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = CLIP
+_REPR.maxother = CLIP
+_REPR.maxlong = 40
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 6
 
 
 class _Missing:
@@ -48,9 +103,9 @@ def describe(value: Any) -> str:
     if isinstance(value, bool):
         return f"a boolean ({str(value).lower()})"
     if isinstance(value, int | float):
-        return f"a number ({value!r})"
+        return f"a number ({show(value)})"
     if isinstance(value, str):
-        return f"a string ({value!r})"
+        return f"a string ({show(value)})"
     if isinstance(value, Mapping):
         return "a mapping"
     if isinstance(value, Sequence):
@@ -217,9 +272,12 @@ def check_number(
     # bool is an int in Python; `true` where a number belongs is a mistake.
     if isinstance(value, bool) or not isinstance(value, int | float):
         fail(field, f"expected a number, got {describe(value)}", source)
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond 1.8e308
+        number = math.inf if value > 0 else -math.inf
     if not math.isfinite(number):
-        fail(field, f"must be finite, got {value!r}", source)
+        fail(field, f"must be finite, got {show(value)}", source)
     if minimum is not None:
         if exclusive_minimum and number <= minimum:
             fail(field, f"must be greater than {minimum:g}, got {number:g}", source)
@@ -241,9 +299,9 @@ def check_integer(
     if isinstance(value, bool) or not isinstance(value, int):
         fail(field, f"expected an integer, got {describe(value)}", source)
     if minimum is not None and value < minimum:
-        fail(field, f"must be at least {minimum}, got {value}", source)
+        fail(field, f"must be at least {minimum}, got {show(value)}", source)
     if maximum is not None and value > maximum:
-        fail(field, f"must be at most {maximum}, got {value}", source)
+        fail(field, f"must be at most {maximum}, got {show(value)}", source)
     return int(value)
 
 
@@ -271,6 +329,8 @@ def check_vector3(
 def suggestion(word: str, known: Iterable[str]) -> str:
     """' (did you mean 'x'?)' for the closest known word, or ''."""
     options = sorted(known)
+    if len(word) > 4 * CLIP:  # no known key is that long; do not index a huge one
+        return ""
     close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
     if not close:
         # Abbreviations ("loss" for "loss_fraction") score low on similarity.
@@ -284,6 +344,6 @@ def _quote_hint(value: Any) -> str:
 
 
 def _join(path: str, key: str) -> str:
-    if not key.isprintable() or not key.strip() or key != key.strip():
-        key = repr(key)  # a key with a newline or odd spaces must not break the one line
+    if len(key) > CLIP or not key.isprintable() or not key.strip() or key != key.strip():
+        key = show(key)  # a key with a newline or odd spaces must not break the one line
     return f"{path}.{key}" if path else key

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Literal
 
+from swarmctl.schema import show
+
 __all__ = ["DEFAULT_SERIAL_BAUD", "SCHEMES", "Endpoint", "Scheme", "UrlError", "parse_url"]
 
 Scheme = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
@@ -50,7 +52,7 @@ class UrlError(ValueError):
     def __init__(self, url: object, reason: str) -> None:
         self.url = url
         self.reason = reason
-        super().__init__(f"{url!r}: {reason}")
+        super().__init__(f"{show(url)}: {reason}")
 
 
 @dataclass(frozen=True)
@@ -76,7 +78,7 @@ def _serial(url: str, rest: str) -> Endpoint:
     if "?" in rest:
         device, _, query = rest.partition("?")
         if not query.startswith("baud="):
-            raise UrlError(url, f"unknown query {'?' + query!r}; serial takes ?baud=N or :BAUD")
+            raise UrlError(url, f"unknown query {show('?' + query)}; serial takes ?baud=N or :BAUD")
         baud_text = query.removeprefix("baud=")
     else:
         head, colon, tail = rest.rpartition(":")
@@ -85,7 +87,7 @@ def _serial(url: str, rest: str) -> Endpoint:
     if not device:
         raise UrlError(url, "serial needs a device path, e.g. serial:///dev/ttyUSB0:57600")
     if not _DIGITS.fullmatch(baud_text):
-        raise UrlError(url, f"baud rate {baud_text!r} is not a number")
+        raise UrlError(url, f"baud rate {show(baud_text)} is not a number")
     baud = int(baud_text)
     if baud <= 0:
         raise UrlError(url, f"baud rate must be > 0, got {baud}")
@@ -108,7 +110,7 @@ def parse_url(url: object, *, allow_port_zero: bool = True) -> Endpoint:
     if scheme == "serial":
         return _serial(url, rest)
     if scheme not in SCHEMES:
-        raise UrlError(url, f"unknown scheme {scheme!r}; expected {_FORMS}")
+        raise UrlError(url, f"unknown scheme {show(scheme)}; expected {_FORMS}")
     match = _NETLOC.fullmatch(rest)
     if match is None:
         raise UrlError(url, f"expected {scheme}://HOST:PORT (an IPv6 host in brackets: [::1])")
@@ -116,7 +118,7 @@ def parse_url(url: object, *, allow_port_zero: bool = True) -> Endpoint:
     if port_text is None:
         raise UrlError(url, f"expected {scheme}://HOST:PORT, the port is missing")
     if not _DIGITS.fullmatch(port_text):
-        raise UrlError(url, f"port {port_text!r} is not a number")
+        raise UrlError(url, f"port {show(port_text)} is not a number")
     port = int(port_text)
     host = (match["v6"] or match["host"] or "").lower()
     listens = scheme in _LISTENING

@@ -64,7 +64,7 @@ def test_real_cli_process_missing_file_no_traceback(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().endswith("missing.yaml: file: not found")
+    assert proc.stderr.strip().endswith("missing.yaml: no such mission file")
 
 
 def test_real_cli_process_on_the_demo_mission() -> None:

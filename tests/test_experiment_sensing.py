@@ -181,7 +181,7 @@ def test_spec_sections_round_trip_and_default_off() -> None:
     [
         ("link.loss", "1.5", "link.loss", "must be at most 1"),
         ("link.latency_ms", "-5", "link.latency_ms", "must be at least 0"),
-        ("link.latency_ms", "200000", "link.latency_ms", "at most 1000"),
+        ("link.latency_ms", "200000", "link.latency_ms", "must be at most 60000"),
         ("link.jitterms", "5", "link.jitterms", "unknown key (did you mean 'jitter_ms'?)"),
         ("sensing.gps_noise_m", "fuzzy", "sensing.gps_noise_m", "expected a number"),
         ("guard.enabled", "1", "guard.enabled", "expected true or false"),

@@ -456,7 +456,7 @@ def test_sitl_grid_is_centred_and_spaced() -> None:
         ({"faults": [{"vehicle": "a", "type": "link", "loss": 1}]}, "sitl.faults[0].loss",
          "did you mean 'loss_fraction'"),
         ({"faults": [{"vehicle": "a", "type": "link", "loss_fraction": 2}]},
-         "sitl.faults[0].loss_fraction", "[0, 1]"),
+         "sitl.faults[0].loss_fraction", "must be at most 1"),
         ({"options": {"sim_rate": 10}}, "sitl.options.sim_rate", "did you mean 'sim_rate_hz'"),
         ({"vehicles": {"zz": {}}}, "sitl.vehicles.zz", "no vehicle with id 'zz'"),
         ({"layout": {"type": "spiral"}}, "sitl.layout.type", "expected one of"),
@@ -497,7 +497,7 @@ def test_sitl_starts_too_close_or_in_an_obstacle() -> None:
 def test_file_not_found(tmp_path: Path) -> None:
     with pytest.raises(MissionError) as info:
         load_mission(tmp_path / "nope.yaml")
-    assert info.value.field == "file" and "not found" in str(info.value)
+    assert info.value.field == "file" and "no such mission file" in str(info.value)
 
 
 def test_yaml_syntax_error_has_a_line_number(tmp_path: Path) -> None:

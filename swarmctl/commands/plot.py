@@ -22,7 +22,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from swarmctl import plots
     from swarmctl.experiment.results import load_results
     from swarmctl.trace import Trace
 
@@ -33,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
         stem = path.stem
         if path.suffix == ".json":
             result = load_results(path)
+            from swarmctl import plots  # matplotlib: only once a file has been read
+
             written.append(plots.plot_compactness(result, out / f"{stem}-compactness.png"))
             if any(c.weight is not None for c in result.cells):
                 written.append(plots.plot_sweep(result, out / f"{stem}-sweep.png"))
@@ -40,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
             trace = Trace.load(path)
             if not 0 <= args.drone < trace.vehicles:
                 raise UserError(f"--drone: {path} has drones 0..{trace.vehicles - 1}, got {args.drone}")
+            from swarmctl import plots
+
             written.append(
                 plots.plot_rule_magnitudes(
                     trace, out / f"{stem}-rules-d{args.drone}.png", args.drone, f"{stem}: drone {args.drone}"

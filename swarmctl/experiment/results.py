@@ -18,7 +18,9 @@ from swarmctl import __version__
 from swarmctl.errors import UserError
 from swarmctl.experiment.metrics import EpisodeResult, Summary
 from swarmctl.experiment.spec import ExperimentSpec, spec_from_dict, spec_to_dict
+from swarmctl.files import RESULTS_LIMIT, parse_json, read_text_bounded
 from swarmctl.flocking import Scheme
+from swarmctl.schema import clip, show
 from swarmctl.trace import Trace
 
 __all__ = ["FORMAT", "CellResult", "ExperimentResult", "load_results"]
@@ -92,12 +94,12 @@ class ExperimentResult:
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise UserError(f"{source}: not a swarmctl experiment results file")
         if data.get("version") != VERSION:
-            raise UserError(f"{source}: results version {data.get('version')!r}, expected {VERSION}")
+            raise UserError(f"{source}: results version {show(data.get('version'))}, expected {VERSION}")
         try:
             spec = spec_from_dict(data["experiment"], source)
             cells = [_cell_from_dict(c) for c in data["cells"]]
         except (KeyError, TypeError, ValueError) as err:
-            raise UserError(f"{source}: malformed results file ({err!r})") from None
+            raise UserError(f"{source}: malformed results file ({clip(repr(err))})") from None
         elapsed = data.get("elapsed_s")
         return cls(
             spec=spec,
@@ -148,12 +150,6 @@ def _unclean(d: dict[str, Any]) -> dict[str, Any]:
 def load_results(path: str | Path) -> ExperimentResult:
     """Read a results JSON file; UserError (one line) if it is missing or malformed."""
     p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UserError(f"{p}: no such results file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise UserError(f"{p}: cannot read results: {err}") from None
-    except json.JSONDecodeError as err:
-        raise UserError(f"{p}: not valid JSON (line {err.lineno}): {err.msg}") from None
-    return ExperimentResult.from_dict(data, str(p))
+    # a regular file of at most 256 MiB, strict UTF-8, nested at most 64 deep (swarmctl.files)
+    text = read_text_bounded(p, limit_bytes=RESULTS_LIMIT, what="results file")
+    return ExperimentResult.from_dict(parse_json(text, str(p)), str(p))

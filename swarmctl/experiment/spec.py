@@ -17,12 +17,22 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from swarmctl.errors import MissionError, ParamsError
+from swarmctl.files import YAML_LIMIT, parse_yaml, read_yaml_bounded
 from swarmctl.flocking import FixedWeights, FlockParams
 from swarmctl.obstacles import parse_obstacles
-from swarmctl.schema import Section, check_number, check_sequence
+from swarmctl.schema import (
+    MAX_ACCEL_M_S2,
+    MAX_DISTANCE_M,
+    MAX_FRAMES,
+    MAX_LATENCY_MS,
+    MAX_SPEED_M_S,
+    MAX_TIME_S,
+    Section,
+    check_number,
+    check_sequence,
+    show,
+)
 
 __all__ = [
     "MAX_DELAY_UPDATES",
@@ -52,6 +62,25 @@ _PARAM_KEYS = tuple(
 )
 
 _NULLABLE = frozenset({"min_speed", "min_speed_reset", "separation_factor", "avoidance_factor"})
+
+# Upper bounds of the file's numbers (docs/mission-format.md, "Files and limits"). Lengths
+# are in the file's units (paper units or metres), speeds in units per second.
+MAX_LENGTH = MAX_DISTANCE_M       # world size, coordinates, ranges, radii, spacings
+MAX_DRONES = 10_000               # per episode (fast-time scaling studies go past a real swarm)
+MAX_GAIN = 1000.0                 # weights, transformation factors, ideal_neighbours
+MAX_STEP_S = 60.0                 # dt, time constants, the guard's delay
+_PARAM_MAX = {
+    "perception_radius": MAX_LENGTH,
+    "separation_range": MAX_LENGTH,
+    "avoidance_range": MAX_LENGTH,
+    "d_min": MAX_LENGTH,
+    "ideal_neighbours": MAX_GAIN,
+    "max_speed": MAX_SPEED_M_S,
+    "min_speed": MAX_SPEED_M_S,
+    "min_speed_reset": MAX_SPEED_M_S,
+    "separation_factor": MAX_GAIN,
+    "avoidance_factor": MAX_GAIN,
+}
 
 
 @dataclass(frozen=True)
@@ -215,15 +244,18 @@ def _box(sec: Section, key: str, default: tuple[float, float, float, float]) -> 
     seq = check_sequence(sec.raw(key), sec.field(key), sec.source)
     if len(seq) != 4:
         sec.fail(key, f"expected [min_x, min_y, max_x, max_y], got {len(seq)} numbers")
-    vals = [check_number(v, f"{sec.field(key)}[{i}]", sec.source) for i, v in enumerate(seq)]
+    vals = [
+        check_number(v, f"{sec.field(key)}[{i}]", sec.source, minimum=-MAX_LENGTH, maximum=MAX_LENGTH)
+        for i, v in enumerate(seq)
+    ]
     if not (vals[2] > vals[0] and vals[3] > vals[1]):
         sec.fail(key, "max must exceed min on both axes")
     return vals[0], vals[1], vals[2], vals[3]
 
 
-def _pair(sec: Section, key: str, default: tuple[float, float], positive: bool = False) -> tuple[
-    float, float
-]:
+def _pair(
+    sec: Section, key: str, default: tuple[float, float], positive: bool = False, limit: float = MAX_LENGTH
+) -> tuple[float, float]:
     if not sec.has(key):
         return default
     seq = check_sequence(sec.raw(key), sec.field(key), sec.source)
@@ -234,7 +266,8 @@ def _pair(sec: Section, key: str, default: tuple[float, float], positive: bool =
             v,
             f"{sec.field(key)}[{i}]",
             sec.source,
-            minimum=0.0 if positive else None,
+            minimum=0.0 if positive else -limit,
+            maximum=limit,
             exclusive_minimum=positive,
         )
         for i, v in enumerate(seq)
@@ -250,8 +283,8 @@ def _layout(sec: Section | None) -> LayoutSpec:
     count = sec.integer("count", d.count, minimum=0, maximum=100_000)
     walls = sec.boolean("walls", d.walls)
     region = _box(sec, "region", d.region)
-    spacing = sec.number("spacing", d.spacing, minimum=0.0, exclusive_minimum=True)
-    scale = sec.number("scale", d.scale, minimum=0.0, exclusive_minimum=True)
+    spacing = sec.number("spacing", d.spacing, minimum=0.0, exclusive_minimum=True, maximum=MAX_LENGTH)
+    scale = sec.number("scale", d.scale, minimum=0.0, exclusive_minimum=True, maximum=100.0)
     collide = sec.choice("collide_with", ("shapes", "points"), "points" if gen == "paper" else "shapes")
     shape: dict[str, Any] = dict(d.shape)
     if sec.has("shape"):
@@ -313,13 +346,13 @@ def _flocking(sec: Section | None) -> tuple[str, FlockParams]:
         if key == "conventional_repulsion":
             changes[key] = sec.choice(key, ("unit", "raw"))
         else:
-            changes[key] = sec.number(key)
+            changes[key] = sec.number(key, maximum=_PARAM_MAX[key])
     fw = base.fixed_weights
     fws = sec.section("fixed_weights")
     if fws is not None:
         fw = FixedWeights(
             **{
-                r: fws.number(r, getattr(fw, r), minimum=0.0)
+                r: fws.number(r, getattr(fw, r), minimum=0.0, maximum=MAX_GAIN)
                 for r in ("separation", "avoidance", "migration", "alignment", "cohesion")
             }
         )
@@ -337,14 +370,14 @@ def _dynamics(sec: Section | None) -> DynamicsSpec:
         return d
     out = DynamicsSpec(
         backend=sec.choice("backend", ("ideal", "multicopter"), d.backend),  # type: ignore[arg-type]
-        dt=sec.number("dt", d.dt, minimum=0.0, exclusive_minimum=True),
+        dt=sec.number("dt", d.dt, minimum=0.0, exclusive_minimum=True, maximum=MAX_STEP_S),
         time_constant_s=sec.number(
-            "time_constant_s", d.time_constant_s, minimum=0.0, exclusive_minimum=True
+            "time_constant_s", d.time_constant_s, minimum=0.0, exclusive_minimum=True, maximum=MAX_STEP_S
         ),
         max_accel_m_s2=sec.number(
-            "max_accel_m_s2", d.max_accel_m_s2, minimum=0.0, exclusive_minimum=True
+            "max_accel_m_s2", d.max_accel_m_s2, minimum=0.0, exclusive_minimum=True, maximum=MAX_ACCEL_M_S2
         ),
-        wind=_pair(sec, "wind", d.wind),
+        wind=_pair(sec, "wind", d.wind, limit=MAX_SPEED_M_S),
         wind_rejection_s=sec.number("wind_rejection_s", d.wind_rejection_s, minimum=0.0, maximum=3600.0),
     )
     if out.wind_rejection_s > 0.0 and out.backend != "multicopter":
@@ -361,20 +394,21 @@ def _procedure(sec: Section | None) -> ProcedureSpec:
     if sec.has("frame_cap"):
         raw = sec.raw("frame_cap")
         if isinstance(raw, int) and not isinstance(raw, bool):
-            cap_a = cap_c = sec.integer("frame_cap", minimum=1)
+            cap_a = cap_c = sec.integer("frame_cap", minimum=1, maximum=MAX_FRAMES)
         else:
             caps = sec.section("frame_cap")
             assert caps is not None
-            cap_a = caps.integer("adaptive", cap_a, minimum=1)
-            cap_c = caps.integer("conventional", cap_c, minimum=1)
+            cap_a = caps.integer("adaptive", cap_a, minimum=1, maximum=MAX_FRAMES)
+            cap_c = caps.integer("conventional", cap_c, minimum=1, maximum=MAX_FRAMES)
             caps.finish()
     out = ProcedureSpec(
         updates_per_frame=sec.integer("updates_per_frame", d.updates_per_frame, minimum=1, maximum=100),
         update=sec.choice("update", ("simultaneous", "sequential"), d.update),  # type: ignore[arg-type]
         order=sec.choice("order", ("authors", "command_first", "move_first"), d.order),  # type: ignore[arg-type]
-        collision_distance=sec.number("collision_distance", d.collision_distance, minimum=0.0),
+        collision_distance=sec.number("collision_distance", d.collision_distance, minimum=0.0,
+                                      maximum=MAX_LENGTH),
         drone_collisions_from_frame=sec.integer(
-            "drone_collisions_from_frame", d.drone_collisions_from_frame, minimum=0
+            "drone_collisions_from_frame", d.drone_collisions_from_frame, minimum=0, maximum=MAX_FRAMES
         ),
         frame_cap_adaptive=cap_a,
         frame_cap_conventional=cap_c,
@@ -389,8 +423,8 @@ def _link(sec: Section | None) -> LinkSpec:
     if sec is None:
         return d
     out = LinkSpec(
-        latency_ms=sec.number("latency_ms", d.latency_ms, minimum=0.0),
-        jitter_ms=sec.number("jitter_ms", d.jitter_ms, minimum=0.0),
+        latency_ms=sec.number("latency_ms", d.latency_ms, minimum=0.0, maximum=MAX_LATENCY_MS),
+        jitter_ms=sec.number("jitter_ms", d.jitter_ms, minimum=0.0, maximum=MAX_LATENCY_MS),
         loss=sec.number("loss", d.loss, minimum=0.0, maximum=1.0),
         commands=sec.boolean("commands", d.commands),
     )
@@ -403,8 +437,10 @@ def _sensing(sec: Section | None) -> SensingSpec:
     if sec is None:
         return d
     out = SensingSpec(
-        gps_noise_m=sec.number("gps_noise_m", d.gps_noise_m, minimum=0.0),
-        gps_correlation_s=sec.number("gps_correlation_s", d.gps_correlation_s, minimum=0.0),
+        gps_noise_m=sec.number("gps_noise_m", d.gps_noise_m, minimum=0.0, maximum=1000.0),
+        gps_correlation_s=sec.number(
+            "gps_correlation_s", d.gps_correlation_s, minimum=0.0, maximum=MAX_TIME_S
+        ),
     )
     sec.finish()
     return out
@@ -416,12 +452,16 @@ def _guard(sec: Section | None) -> GuardSpec:
         return d
     out = GuardSpec(
         enabled=sec.boolean("enabled", d.enabled),
-        min_separation_m=sec.optional_number("min_separation_m", minimum=0.0, exclusive_minimum=True),
-        max_decel_m_s2=sec.number("max_decel_m_s2", d.max_decel_m_s2, minimum=0.0, exclusive_minimum=True),
-        delay_s=sec.optional_number("delay_s", minimum=0.0),
-        hysteresis_m=sec.number("hysteresis_m", d.hysteresis_m, minimum=0.0),
+        min_separation_m=sec.optional_number(
+            "min_separation_m", minimum=0.0, exclusive_minimum=True, maximum=MAX_LENGTH
+        ),
+        max_decel_m_s2=sec.number(
+            "max_decel_m_s2", d.max_decel_m_s2, minimum=0.0, exclusive_minimum=True, maximum=MAX_ACCEL_M_S2
+        ),
+        delay_s=sec.optional_number("delay_s", minimum=0.0, maximum=MAX_STEP_S),
+        hysteresis_m=sec.number("hysteresis_m", d.hysteresis_m, minimum=0.0, maximum=MAX_LENGTH),
         obstacles=sec.boolean("obstacles", d.obstacles),
-        from_frame=sec.integer("from_frame", d.from_frame, minimum=0),
+        from_frame=sec.integer("from_frame", d.from_frame, minimum=0, maximum=MAX_FRAMES),
         noise_sigmas=sec.number("noise_sigmas", d.noise_sigmas, minimum=0.0, maximum=100.0),
         engage=sec.choice("engage", ("when_clear", "at_start"), d.engage),  # type: ignore[arg-type]
     )
@@ -487,15 +527,15 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
         size = _pair(world, "size", size, positive=True)
         edges = world.choice("edges", ("wrap", "walls", "open"), edges)  # type: ignore[assignment]
         target = _pair(world, "target", target)
-        arrival = world.number("arrival_radius", arrival, minimum=0.0)
+        arrival = world.number("arrival_radius", arrival, minimum=0.0, maximum=MAX_LENGTH)
         layout = _layout(world.section("obstacles"))
         world.finish()
     swarm = top.section("swarm")
     drones, region, spacing = d.drones, d.start_region, d.start_min_spacing
     if swarm is not None:
-        drones = swarm.integer("drones", drones, minimum=1, maximum=100_000)
+        drones = swarm.integer("drones", drones, minimum=1, maximum=MAX_DRONES)
         region = _box(swarm, "start_region", region)
-        spacing = swarm.number("start_min_spacing_m", spacing, minimum=0.0)
+        spacing = swarm.number("start_min_spacing_m", spacing, minimum=0.0, maximum=MAX_LENGTH)
         _check_spacing(swarm, drones, region, spacing)
         swarm.finish()
     preset, params = _flocking(top.section("flocking"))
@@ -506,7 +546,7 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
     guard = _guard(top.section("guard"))
     _check_degraded(link, sensing, guard, dynamics.dt, procedure.update, source)
     episodes = top.integer("episodes", d.episodes, minimum=1, maximum=10_000_000)
-    seed = top.integer("seed", d.seed, minimum=0)
+    seed = top.integer("seed", d.seed, minimum=0, maximum=2**63 - 1)
     top.finish()
     return ExperimentSpec(
         name=name,
@@ -533,20 +573,10 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
 
 
 def read_experiment_data(path: str | Path) -> dict[str, Any]:
-    """The parsed YAML document of an experiment file (not yet validated)."""
+    """The parsed YAML document of an experiment file (not yet validated): a regular file
+    of at most 4 MiB, strict UTF-8, nested at most 64 deep (swarmctl.files)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionError("file", "no such experiment file", str(p)) from None
-    except OSError as err:
-        raise MissionError("file", f"cannot read: {err.strerror}", str(p)) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark is not None else "file"
-        raise MissionError(where, f"not valid YAML: {getattr(err, 'problem', err)}", str(p)) from None
+    data = read_yaml_bounded(p, what="experiment file", limit_bytes=YAML_LIMIT)
     if not isinstance(data, dict):
         raise MissionError("file", "expected a mapping of experiment settings", str(p))
     return data
@@ -562,12 +592,12 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     key, sep, text = assignment.partition("=")
     if not sep or not key.strip():
         raise MissionError(
-            "--set", f"expected KEY=VALUE such as procedure.collision_distance=8, got {assignment!r}"
+            "--set", f"expected KEY=VALUE such as procedure.collision_distance=8, got {show(assignment)}"
         )
     try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise MissionError(f"--set {key}", f"value {text!r} is not valid YAML") from None
+        value = parse_yaml(text, None, field=f"--set {key}")
+    except MissionError as err:
+        raise MissionError(err.field, f"value {show(text)}: {err.reason}") from None
     node: dict[str, Any] = data
     parts = key.strip().split(".")
     for part in parts[:-1]:

@@ -12,12 +12,14 @@ from swarmctl.errors import MissionError
 from swarmctl.frames import GeoPoint, ned_from_geodetic
 from swarmctl.obstacles import Shape, parse_obstacle
 from swarmctl.schema import (
+    MAX_DISTANCE_M,
     MISSING,
     Section,
     check_number,
     check_sequence,
     describe,
     fail,
+    show,
     suggestion,
 )
 
@@ -53,8 +55,13 @@ def position_from_section(sec: Section, origin: GeoPoint) -> tuple[float, float]
         lat = sec.number("lat_deg", minimum=-90.0, maximum=90.0)
         lon = sec.number("lon_deg", minimum=-180.0, maximum=180.0)
         ned = ned_from_geodetic(lat, lon, origin.alt_m, origin)
-        return float(ned[0]), float(ned[1])
-    return sec.number("north_m"), sec.number("east_m")
+        north, east = float(ned[0]), float(ned[1])
+        if max(abs(north), abs(east)) > MAX_DISTANCE_M:
+            sec.fail("lat_deg", f"({lat:g}, {lon:g}) is {max(abs(north), abs(east)) / 1000:.0f} km "
+                     f"from the origin; positions must be within {MAX_DISTANCE_M / 1000:g} km")
+        return north, east
+    return (sec.number("north_m", minimum=-MAX_DISTANCE_M, maximum=MAX_DISTANCE_M),
+            sec.number("east_m", minimum=-MAX_DISTANCE_M, maximum=MAX_DISTANCE_M))
 
 
 def pair(value: Any, field: str, src: str | None) -> tuple[float, float]:
@@ -62,8 +69,8 @@ def pair(value: Any, field: str, src: str | None) -> tuple[float, float]:
     if len(seq) != 2:
         fail(field, f"expected [north_m, east_m], got a list of {len(seq)}", src)
     return (
-        check_number(seq[0], f"{field}[0]", src),
-        check_number(seq[1], f"{field}[1]", src),
+        check_number(seq[0], f"{field}[0]", src, minimum=-MAX_DISTANCE_M, maximum=MAX_DISTANCE_M),
+        check_number(seq[1], f"{field}[1]", src, minimum=-MAX_DISTANCE_M, maximum=MAX_DISTANCE_M),
     )
 
 
@@ -102,4 +109,4 @@ def obstacles_field(specs: Any, field: str, src: str | None) -> tuple[Shape, ...
 
 
 def unknown_vehicle(field: str, vid: str, ids: Sequence[str], src: str | None) -> None:
-    fail(field, f"no vehicle with id {vid!r}{suggestion(vid, ids)}", src)
+    fail(field, f"no vehicle with id {show(vid)}{suggestion(vid, ids)}", src)

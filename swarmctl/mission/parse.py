@@ -41,7 +41,14 @@ from swarmctl.mission.schema import (
 )
 from swarmctl.mission.sitl import parse_sitl
 from swarmctl.mission.vehicles import parse_link_url, parse_vehicles, read_secret
-from swarmctl.schema import Section, fail
+from swarmctl.schema import (
+    MAX_COUNT,
+    MAX_SPEED_M_S,
+    MAX_TIME_S,
+    Section,
+    fail,
+    show,
+)
 
 __all__ = ["parse_link_url", "parse_mission"]
 
@@ -50,6 +57,12 @@ DEFAULT_PERCEPTION_M = 12.0
 DEFAULT_RANGE_M = 8.0
 DEFAULT_D_MIN_RATIO = 0.4
 DEFAULT_MAX_SPEED_M_S = 3.0
+# Upper bounds (docs/mission-format.md): beyond them a value is a typo, not a flight.
+MAX_RANGE_M = 10_000.0          # perception/separation/avoidance ranges, arrival radii
+MAX_GAIN = 1000.0               # weights, transformation factors (1/m)
+MAX_FAILSAFE_S = 3600.0         # stale / lost telemetry
+MAX_SEPARATION_M = 1000.0
+MAX_CEILING_M = 10_000.0        # geofence ceiling and floor above the origin
 
 TOP_LEVEL_KEYS = (
     "name", "description", "origin", "altitude_m", "autopilot", "arrival_radius_m",
@@ -77,7 +90,8 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
     if altitude_m > 1000.0:
         top.fail("altitude_m", f"must be at most 1000, got {altitude_m:g}")
     default_autopilot = top.choice("autopilot", AUTOPILOTS, "px4")
-    default_radius_m = top.number("arrival_radius_m", 5.0, minimum=0.0, exclusive_minimum=True)
+    default_radius_m = top.number("arrival_radius_m", 5.0, minimum=0.0, exclusive_minimum=True,
+                                  maximum=MAX_RANGE_M)
     control_rate_hz = top.number("control_rate_hz", 20.0, minimum=2.0, exclusive_minimum=True)
     if control_rate_hz > 100.0:
         top.fail("control_rate_hz", f"must be at most 100, got {control_rate_hz:g}")
@@ -140,7 +154,7 @@ def _waypoints(
         sec.only(("north_m", "east_m", "lat_deg", "lon_deg", "arrival_radius_m", "name"))
         north, east = position_from_section(sec, origin)
         radius = sec.number("arrival_radius_m", default_radius_m, minimum=0.0,
-                            exclusive_minimum=True)
+                            exclusive_minimum=True, maximum=MAX_RANGE_M)
         name = sec.string("name", f"wp{index}")
         sec.finish()
         out.append(Waypoint(north, east, radius, name))
@@ -168,28 +182,30 @@ def _flocking(sec: Section | None) -> FlockingSpec:
     if sec is None:
         sec = Section({}, "flocking", None)
     scheme = sec.choice("scheme", SCHEMES, "adaptive")
+    def length(key: str, default: float) -> float:
+        return sec.number(key, default, minimum=0.0, exclusive_minimum=True, maximum=MAX_RANGE_M)
+
     values: dict[str, Any] = {
-        "perception_radius": sec.number("perception_radius_m", DEFAULT_PERCEPTION_M,
-                                        minimum=0.0, exclusive_minimum=True),
-        "separation_range": sec.number("separation_range_m", DEFAULT_RANGE_M,
-                                       minimum=0.0, exclusive_minimum=True),
-        "avoidance_range": sec.number("avoidance_range_m", DEFAULT_RANGE_M,
-                                      minimum=0.0, exclusive_minimum=True),
+        "perception_radius": length("perception_radius_m", DEFAULT_PERCEPTION_M),
+        "separation_range": length("separation_range_m", DEFAULT_RANGE_M),
+        "avoidance_range": length("avoidance_range_m", DEFAULT_RANGE_M),
         "ideal_neighbours": sec.number("ideal_neighbours", 6.0, minimum=0.0,
-                                       exclusive_minimum=True),
+                                       exclusive_minimum=True, maximum=MAX_COUNT),
         "max_speed": sec.number("max_speed_m_s", DEFAULT_MAX_SPEED_M_S, minimum=0.0,
-                                exclusive_minimum=True),
+                                exclusive_minimum=True, maximum=MAX_SPEED_M_S),
     }
     smallest = min(values["separation_range"], values["avoidance_range"])
-    values["d_min"] = sec.number("d_min_m", DEFAULT_D_MIN_RATIO * smallest, minimum=0.0,
-                                 exclusive_minimum=True)
-    for key in ("min_speed_m_s", "min_speed_reset_m_s", "separation_factor", "avoidance_factor"):
-        values[_FLOCK_KEYS[key]] = sec.optional_number(key, minimum=0.0)
+    values["d_min"] = length("d_min_m", DEFAULT_D_MIN_RATIO * smallest)
+    for key in ("min_speed_m_s", "min_speed_reset_m_s"):
+        values[_FLOCK_KEYS[key]] = sec.optional_number(key, minimum=0.0, maximum=MAX_SPEED_M_S)
+    for key in ("separation_factor", "avoidance_factor"):
+        values[_FLOCK_KEYS[key]] = sec.optional_number(key, minimum=0.0, maximum=MAX_GAIN)
     values["conventional_repulsion"] = sec.choice("conventional_repulsion", ("unit", "raw"),
                                                   "unit")
     weights = sec.section("fixed_weights")
     if weights is not None:
-        w = {f.name: weights.number(f.name, f.default, minimum=0.0) for f in fields(FixedWeights)}
+        w = {f.name: weights.number(f.name, f.default, minimum=0.0, maximum=MAX_GAIN)
+             for f in fields(FixedWeights)}
         weights.finish()
         values["fixed_weights"] = FixedWeights(**w)
     try:
@@ -226,8 +242,10 @@ def _failsafe(sec: Section | None) -> FailsafeSpec:
     if sec is None:
         return FailsafeSpec()
     d = FailsafeSpec()
-    stale = sec.number("stale_after_s", d.stale_after_s, minimum=0.0, exclusive_minimum=True)
-    lost = sec.number("lost_after_s", d.lost_after_s, minimum=0.0, exclusive_minimum=True)
+    stale = sec.number("stale_after_s", d.stale_after_s, minimum=0.0, exclusive_minimum=True,
+                       maximum=MAX_FAILSAFE_S)
+    lost = sec.number("lost_after_s", d.lost_after_s, minimum=0.0, exclusive_minimum=True,
+                      maximum=MAX_FAILSAFE_S)
     if lost < stale:
         sec.fail("lost_after_s", f"must be at least stale_after_s ({stale:g}), got {lost:g}")
     spec = FailsafeSpec(
@@ -236,8 +254,9 @@ def _failsafe(sec: Section | None) -> FailsafeSpec:
         lost_after_s=lost,
         abort_on_vehicle_failure=sec.boolean("abort_on_vehicle_failure",
                                              d.abort_on_vehicle_failure),
-        min_separation_m=sec.number("min_separation_m", d.min_separation_m, minimum=0.0),
-        min_vehicles=sec.integer("min_vehicles", d.min_vehicles, minimum=0),
+        min_separation_m=sec.number("min_separation_m", d.min_separation_m, minimum=0.0,
+                                    maximum=MAX_SEPARATION_M),
+        min_vehicles=sec.integer("min_vehicles", d.min_vehicles, minimum=0, maximum=MAX_COUNT),
         require_autopilot_failsafes=sec.boolean("require_autopilot_failsafes",
                                                 d.require_autopilot_failsafes),
         autopilot_failsafe_max_s=sec.number("autopilot_failsafe_max_s", d.autopilot_failsafe_max_s,
@@ -269,8 +288,9 @@ def _geofence(sec: Section | None, origin: GeoPoint) -> GeofenceSpec | None:
             sec.fail("polygon", "edges cross each other; list vertices in order around the fence")
         if abs(_signed_area(polygon)) < 1e-6:
             sec.fail("polygon", "has zero area")
-    ceiling = sec.optional_number("ceiling_m", minimum=0.0, exclusive_minimum=True)
-    floor = sec.optional_number("floor_m", minimum=0.0)
+    ceiling = sec.optional_number("ceiling_m", minimum=0.0, exclusive_minimum=True,
+                                  maximum=MAX_CEILING_M)
+    floor = sec.optional_number("floor_m", minimum=0.0, maximum=MAX_CEILING_M)
     if ceiling is not None and floor is not None and floor >= ceiling:
         sec.fail("floor_m", f"must be below ceiling_m ({ceiling:g}), got {floor:g}")
     action = sec.choice("action", FENCE_ACTIONS, "hold")
@@ -319,7 +339,7 @@ def _phases(sec: Section | None) -> PhasesSpec:
             continue
         limits[phase] = PhaseLimit(
             timeout_s=sub.number("timeout_s", default.timeout_s, minimum=0.0,
-                                 exclusive_minimum=True),
+                                 exclusive_minimum=True, maximum=MAX_TIME_S),
             retries=sub.integer("retries", default.retries, minimum=0, maximum=20),
         )
         sub.finish()
@@ -350,7 +370,7 @@ def _mqtt(sec: Section | None, mission_name: str, control_rate_hz: float,
     d = MqttSpec()
     prefix = sec.string("topic_prefix", f"swarmctl/{_topic_safe(mission_name)}")
     if any(c in prefix for c in "+#\0") or prefix.startswith("/") or prefix.endswith("/"):
-        sec.fail("topic_prefix", f"must not contain '+', '#' or start/end with '/', got {prefix!r}")
+        sec.fail("topic_prefix", f"must not contain '+', '#' or start/end with '/', got {show(prefix)}")
     rate = sec.number("rate_hz", d.rate_hz, minimum=0.0, exclusive_minimum=True)
     if rate > control_rate_hz:
         sec.fail("rate_hz", f"must not exceed control_rate_hz ({control_rate_hz:g}), got {rate:g}")

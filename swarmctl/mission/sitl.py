@@ -1,7 +1,8 @@
 """The ``sitl`` section: what ``swarmctl fly --sitl`` needs to start the bundled SITL
 (start positions and layouts, per-vehicle EKF origin offsets, faults, pass-through
-options). swarmctl never imports sitl_sim, so its fault kinds and option names are
-repeated here for ``swarmctl check`` to catch typos.
+options). swarmctl never imports sitl_sim, so its fault kinds are repeated here, and
+the options and fault settings are checked with the tables the SITL reads its config
+with (:mod:`swarmctl.sitl_settings`), so ``swarmctl check`` refuses what the SITL would.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from swarmctl.mission._positions import obstacles_field, pair, unknown_vehicle, 
 from swarmctl.mission.schema import SitlFault, SitlSpec, SitlVehicle, VehicleSpec
 from swarmctl.obstacles import Shape
 from swarmctl.schema import Section
+from swarmctl.sitl_settings import FAULT_SETTINGS, OPTION_SETTINGS, check_options
 
 __all__ = ["SITL_FAULT_KINDS", "SITL_FAULT_OPTIONS", "SITL_OPTIONS", "parse_sitl"]
 
@@ -22,11 +24,7 @@ __all__ = ["SITL_FAULT_KINDS", "SITL_FAULT_OPTIONS", "SITL_OPTIONS", "parse_sitl
 SITL_FAULT_KINDS: tuple[str, ...] = ("link", "gps_noise", "link_silent", "motor_failure")
 SITL_FAULT_OPTIONS: tuple[str, ...] = ("loss_fraction", "latency_ms", "jitter_ms", "std_m")
 # Settings `options` may pass to the SITL as-is; anything else is a typo.
-SITL_OPTIONS: tuple[str, ...] = (
-    "sim_rate_hz", "position_rate_hz", "collision_distance_m", "range_sensor_max_m",
-    "range_sensor_rate_hz", "time_constant_s", "max_accel_m_s2", "max_speed_m_s",
-    "wind_gust_std_m_s", "failsafe", "ports",
-)
+SITL_OPTIONS: tuple[str, ...] = (*OPTION_SETTINGS, "failsafe", "ports")
 
 
 def parse_sitl(
@@ -56,7 +54,7 @@ def parse_sitl(
     opts = sec.section("options")
     options: tuple[tuple[str, Any], ...] = ()
     if opts is not None:
-        opts.finish(SITL_OPTIONS)
+        check_options(opts)  # each key within the SITL's own bounds, as it will read them
         options = tuple(opts.data.items())
     sec.finish()
     return SitlSpec(
@@ -126,11 +124,10 @@ def _sitl_fault(fsec: Section, ids: Sequence[str]) -> SitlFault:
     if vid not in ids:
         unknown_vehicle(fsec.field("vehicle"), vid, ids, fsec.source)
     kind = fsec.choice("type", SITL_FAULT_KINDS)
-    at_s = fsec.number("at_s", 0.0, minimum=0.0)
+    at_s = FAULT_SETTINGS["at_s"].read(fsec, "at_s", 0.0)
     options = tuple(
-        (name, fsec.number(name, minimum=0.0)) for name in SITL_FAULT_OPTIONS if fsec.has(name)
+        (name, FAULT_SETTINGS[name].read(fsec, name, None))
+        for name in SITL_FAULT_OPTIONS if fsec.has(name)
     )
-    if dict(options).get("loss_fraction", 0.0) > 1.0:
-        fsec.fail("loss_fraction", "must be in [0, 1]")
     fsec.finish()
     return SitlFault(vid, kind, at_s, options)

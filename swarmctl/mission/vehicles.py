@@ -11,11 +11,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
+from swarmctl.errors import FileError
+from swarmctl.files import KEY_LIMIT, read_bytes_bounded
 from swarmctl.mission.schema import AUTOPILOTS, LinkUrl, VehicleSpec
-from swarmctl.schema import Section, fail
+from swarmctl.schema import MAX_COUNT, Section, clip, fail, show
 from swarmctl.urls import UrlError, parse_url
 
 __all__ = ["parse_link_url", "parse_vehicles", "read_secret"]
+
+MAX_ALTITUDE_M = 1000.0   # the flight altitude above the origin, as the top-level altitude_m
 
 VEHICLE_KEYS = (
     "id", "url", "system_id", "component_id", "autopilot", "altitude_m", "altitude_step_m",
@@ -46,8 +50,11 @@ def _expand(template: str, field: str, src: str | None, values: Mapping[str, int
     for name in _PLACEHOLDER.findall(template):
         if name not in values:
             known = ", ".join("{" + k + "}" for k in values)
-            fail(field, f"unknown placeholder {{{name}}} (use {known})", src)
-    return template.format(**values)
+            fail(field, f"unknown placeholder {{{clip(name)}}} (use {known})", src)
+    try:
+        return template.format(**values)
+    except (ValueError, IndexError, KeyError):  # a lone '{' or '}'
+        fail(field, f"unbalanced braces in {show(template)}; placeholders are {{i}}, {{n}} and {{port}}", src)
 
 
 def parse_vehicles(
@@ -66,7 +73,7 @@ def parse_vehicles(
         path = f"vehicles[{index}]"
         sec = Section(entry, path, src)
         sec.only(VEHICLE_KEYS)
-        count = sec.integer("count", 1, minimum=1, maximum=1000)
+        count = sec.integer("count", 1, minimum=1, maximum=MAX_COUNT)
         id_template = sec.string("id")
         url_template = sec.string("url")
         port_base = sec.integer("port", 0, minimum=1, maximum=65535) if sec.has("port") else None
@@ -78,7 +85,8 @@ def parse_vehicles(
                      "exceed 254")
         component_id = sec.integer("component_id", 1, minimum=1, maximum=255)
         autopilot = sec.choice("autopilot", AUTOPILOTS, default_autopilot)
-        vehicle_alt = sec.number("altitude_m", altitude_m, minimum=0.0, exclusive_minimum=True)
+        vehicle_alt = sec.number("altitude_m", altitude_m, minimum=0.0, exclusive_minimum=True,
+                                 maximum=MAX_ALTITUDE_M)
         # altitude layers within a template: vehicle i flies at altitude_m + i * step
         step_m = sec.number("altitude_step_m", 0.0, minimum=-100.0, maximum=100.0)
         if vehicle_alt + (count - 1) * step_m <= 0.0:
@@ -96,8 +104,8 @@ def parse_vehicles(
             if port_base is not None:
                 values["port"] = port_base + i
             vid = _expand(id_template, f"{path}.id", src, values)
-            if not re.fullmatch(r"[A-Za-z0-9_.-]+", vid):
-                fail(f"{path}.id", f"use letters, digits, '_', '-' or '.', got {vid!r}", src)
+            if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", vid):
+                fail(f"{path}.id", f"use 1 to 64 letters, digits, '_', '-' or '.', got {show(vid)}", src)
             url = _expand(url_template, f"{path}.url", src, values)
             link = parse_link_url(url, f"{path}.url", src)
             out.append(
@@ -140,10 +148,12 @@ def read_secret(sec: Section, file_key: str, env_key: str, base_dir: Path,
         path = Path(os.path.expanduser(sec.string(file_key)))
         if not path.is_absolute():
             path = base_dir / path
+        what = "signing key file" if file_key.startswith("signing") else "password file"
         try:
-            raw = path.read_bytes()
-        except OSError as err:
-            sec.fail(file_key, f"cannot read {path}: {err.strerror or err}")
+            # a key or password is short: 1 KiB, a regular file (never /dev/zero or a FIFO)
+            raw = read_bytes_bounded(path, limit_bytes=KEY_LIMIT, what=what)
+        except FileError as err:
+            sec.fail(file_key, f"cannot read {err}")
         if binary:
             return raw, f"file:{path}"
         try:

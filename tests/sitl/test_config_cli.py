@@ -79,7 +79,7 @@ def test_layout_form(tmp_path: Path) -> None:
         ("vehicles: {count: 2}\nports: {gcs_port: -1}", "ports.gcs_port"),
         ("vehicles: {count: 2}\nfailsafe: {geofence_radus_m: 5}", "failsafe.geofence_radus_m"),
         ("vehicles: {count: 2}\nfaults: [{vehicle: 1}]", "faults[0].kind"),
-        ("vehicles: [1, 2", "line"),
+        ("vehicles: [1, 2", "yaml"),
     ],
 )
 def test_bad_config_names_the_field(tmp_path: Path, text: str, field: str) -> None:
