@@ -52,4 +52,4 @@ def test_sitl_needs_consecutive_ports_or_one_shared_port(tmp_path):
 
 def test_invalid_mission_is_refused_before_flying(tmp_path):
     r = _run(str(tmp_path / "missing.yaml"))
-    assert r.returncode == 2 and "not found" in r.stderr
+    assert r.returncode == 2 and "no such mission file" in r.stderr
