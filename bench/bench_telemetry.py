@@ -169,8 +169,11 @@ def run_case(n: int, calls: int, mqtt_port: int | None, tmp: Path) -> dict[str, 
     out = compute(pos[:, :2], np.zeros((n, 2)), np.zeros((0, 2)), np.array([100.0, 0.0]), params)
     tick = SimpleNamespace(time_s=0.0, position_ned_m=pos, velocity_ned_m_s=np.zeros((n, 3)),
                            active=np.ones(n, bool), output=out, target_ne_m=np.array([100.0, 0]))
-    rec = TraceRecorder([f"v{i}" for i in range(n)])
+    # back to back, ticks come faster than the writer thread compresses them: wait for it
+    # rather than drop (in flight, 20 ticks a second leave it idle most of the time)
+    rec = TraceRecorder([f"v{i}" for i in range(n)], drop_when_behind=False)
     row["trace_tick_us"] = median_us(lambda k: rec.on_tick(tick), calls)
+    rec.close()
 
     frame = bytes(range(50))  # a SET_POSITION_TARGET_LOCAL_NED is 53 bytes in MAVLink 2
     with TlogWriter(tmp / f"bench-{n}.tlog") as tlog:

@@ -35,6 +35,7 @@ from swarmctl.link.network import Network
 from swarmctl.link.vehicle import VehicleState
 from swarmctl.mission import Mission, VehicleSpec
 from swarmctl.obstacles import Polygon
+from swarmctl.stats import TickSeries
 from swarmctl.vehicle_fsm import AIRBORNE, MONITORED, TERMINAL, Event, EventKind, State, VehicleFsm
 
 __all__ = [
@@ -122,25 +123,25 @@ def shared_positions(
 
 @dataclass
 class TickTiming:
-    """Per-tick timing: start lateness (jitter) and period in controller seconds, compute in wall seconds."""
+    """Per-tick timing: start lateness (jitter) and period in controller seconds, compute in wall seconds.
 
-    jitter_s: list[float] = field(default_factory=list)
-    period_s: list[float] = field(default_factory=list)
-    compute_s: list[float] = field(default_factory=list)
+    Bounded memory (swarmctl.stats.TickSeries): the last ticks exactly, every tick in streaming figures.
+    """
+
+    jitter_s: TickSeries = field(default_factory=TickSeries)
+    period_s: TickSeries = field(default_factory=TickSeries)
+    compute_s: TickSeries = field(default_factory=TickSeries)
     overruns: int = 0
 
     def summary(self) -> dict[str, float]:
-        def pct(xs: list[float], q: float) -> float:
-            return float(np.percentile(xs, q)) if xs else float("nan")
-
         return {
             "ticks": float(len(self.jitter_s)),
-            "period_mean_s": float(np.mean(self.period_s)) if self.period_s else float("nan"),
-            "jitter_p50_s": pct(self.jitter_s, 50),
-            "jitter_p99_s": pct(self.jitter_s, 99),
-            "jitter_max_s": max(self.jitter_s, default=float("nan")),
-            "compute_p50_s": pct(self.compute_s, 50),
-            "compute_p99_s": pct(self.compute_s, 99),
+            "period_mean_s": self.period_s.mean(),
+            "jitter_p50_s": self.jitter_s.quantile(0.50),
+            "jitter_p99_s": self.jitter_s.quantile(0.99),
+            "jitter_max_s": self.jitter_s.max,
+            "compute_p50_s": self.compute_s.quantile(0.50),
+            "compute_p99_s": self.compute_s.quantile(0.99),
             "overruns": float(self.overruns),
         }
 

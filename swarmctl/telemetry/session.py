@@ -14,12 +14,13 @@ that wiring so the command stays short::
 What is enabled follows the mission's ``log`` and ``mqtt`` sections.
 
 Safe exit: ``finish`` writes the summary JSON first, atomically (``log.summary``'s
-file in the log directory, then the ``--summary PATH`` copy), then saves the trace
-and closes the tlog, best-effort. A log that cannot be written (a full disk, during
-the flight or at its end) is one error line in the log naming the file and the OS
-error, is listed in the summary's ``log_errors`` (the summary files are rewritten,
-atomically again, when a log fails after them), and never raises out of ``finish``
-or changes the flight's outcome.
+file in the log directory, then the ``--summary PATH`` copy), then ends the trace
+(streamed to its file during the flight) and closes the tlog, best-effort. A log
+that cannot be written (a full disk, during the flight or at its end) is one error
+line in the log naming the file and the OS error (a trace that stopped during the
+flight also said so then, in one warning line), is listed in the summary's
+``log_errors`` (the summary files are rewritten, atomically again, when a log fails
+after them), and never raises out of ``finish`` or changes the flight's outcome.
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ class FlightTelemetry:
                 pts = [s.boundary_points(spacing) for s in m.obstacles]
                 self.trace = TraceRecorder(
                     [v.id for v in m.vehicles],
+                    path=self.paths.trace,  # streamed there as the flight goes
                     obstacle_points_ne_m=np.concatenate(pts) if pts else None,
                     altitude_m=m.altitude_m,
                 )
@@ -135,6 +137,8 @@ class FlightTelemetry:
             self.bridge = None
         if self.tlog is not None:
             self.tlog.close()
+        if self.trace is not None:
+            self.trace.close()  # after finish: already closed; else what was recorded, whole
 
     def attach(self, *, network: _Tapped | None = None, loop: _Hooked | None = None) -> None:
         """Tap the network for the tlog and hook the control loop's ticks for the trace."""
@@ -174,8 +178,11 @@ class FlightTelemetry:
         if self.view is not None:
             self.view.close()
         self._written = []
+        # logs that stopped during the flight (each said so then, in one warning line)
         if self.tlog is not None and self.tlog.error is not None:
-            self._log_error(self.tlog.error, logged=True)  # failed during the flight
+            self._log_error(self.tlog.error)
+        if self.trace is not None and self.trace.error is not None:
+            self._log_error(self.trace.error)
         summary = replace(self.accumulator.finish(**overrides), log_errors=tuple(self.log_errors))
         # 1. the summary, first and atomically: whatever fails next, it is on disk
         summaries = [p for p in self.summary_paths if self._write_summary(summary, p)]
@@ -236,7 +243,8 @@ class FlightTelemetry:
             self._log_error(f"{path}: cannot write the trace: {type(err).__name__}: {err}",
                             logged=True)
             return
-        log.info("trace of %d ticks written to %s", len(self.trace), path)
+        dropped = f" ({self.trace.dropped} dropped: the disk was behind)" if self.trace.dropped else ""
+        log.info("trace of %d ticks written to %s%s", len(self.trace), path, dropped)
         self._written.append(path)
 
     def written_files(self) -> list[Path]:

@@ -15,6 +15,7 @@ sees every tick; the accumulator may see fewer).
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -209,11 +210,13 @@ def _link_lines(vehicles: tuple[VehicleOutcome, ...]) -> list[str]:
 
 class _Spread:
     """Median and max of a long series in bounded memory: every ``stride``-th value is kept,
-    the stride doubling whenever ``cap`` values are held (an even thinning in time)."""
+    the stride doubling whenever ``cap`` values are held (an even thinning in time). The
+    values are kept as doubles (8 bytes each, not 32 as floats in a list): two per
+    vehicle, 16 KiB each at most."""
 
     def __init__(self, cap: int = 1024) -> None:
         self.cap = cap
-        self.kept: list[float] = []
+        self.kept: array[float] = array("d")
         self.stride = 1
         self.seen = 0
         self.max = -math.inf

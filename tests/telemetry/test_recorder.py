@@ -189,15 +189,20 @@ def test_trace_recorder_saves_a_trace_that_loads_back(tmp_path: Path) -> None:
     assert tr.obstacle_points.shape == (2, 2)
 
 
-def test_trace_recorder_thins_old_ticks_to_bound_memory() -> None:
-    rec = TraceRecorder(("a", "b", "c", "d"), max_ticks=10)
+def test_trace_recorder_streams_every_tick_in_chunks(tmp_path: Path) -> None:
+    """Chunks of 3 ticks (a tiny chunk_bytes): 25 ticks are 9 chunks, read back whole and in order
+    (the recorder no longer thins: it holds at most ``buffers`` chunks, the file holds every tick)."""
     ticks = _ticks(25)
+    rec = TraceRecorder(("a", "b", "c", "d"), path=tmp_path / "f.trace.npz", drop_when_behind=False,
+                        chunk_bytes=3 * 900)
     for t in ticks:
         rec.on_tick(t)
-    tr = rec.trace()
-    assert len(rec) <= 10
-    assert np.all(np.diff(tr.time_s) > 0)
-    assert tr.time_s[0] == 0.0 and tr.time_s[-1] == pytest.approx(ticks[-1].time_s)
+    assert rec.chunk_ticks == 3 and rec.memory_bytes <= 3 * 3 * 900
+    tr = Trace.load(rec.save(tmp_path / "f.trace.npz"))
+    assert len(rec) == rec.written == tr.ticks == 25 and rec.dropped == 0
+    assert tr.time_s == pytest.approx([t.time_s for t in ticks])
+    assert all(np.array_equal(tr.position[k], t.position_ned_m) for k, t in enumerate(ticks))
+    assert all(np.array_equal(tr.active[k], t.active) for k, t in enumerate(ticks))
 
 
 def test_empty_recorder_gives_an_empty_trace() -> None:
