@@ -1,18 +1,22 @@
 """``swarmctl check mission.yaml``: validate a mission file without flying.
 
 Prints a short summary and returns 0, or raises the MissionError that the CLI
-turns into one line on stderr and exit code 2.
+turns into one line on stderr and exit code 2. What is valid but unsafe (an MQTT
+password file others can read, commands without TLS...) is one ``warning:`` line
+each on stderr, even with ``--quiet``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections import Counter
 
 from swarmctl.mission import Mission, load_mission
+from swarmctl.mission.mqtt import mqtt_warnings
 
-__all__ = ["add_arguments", "details", "run", "summarise"]
+__all__ = ["add_arguments", "details", "run", "summarise", "warnings"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,11 +29,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
+    for warning in warnings(mission):
+        print(f"swarmctl check: warning: {mission.source}: {warning}", file=sys.stderr)
     if not args.quiet:
         print(summarise(mission))
         if args.verbose:
             print(details(mission))
     return 0
+
+
+def warnings(m: Mission) -> list[str]:
+    """What is valid but unsafe, one line each naming its field."""
+    return mqtt_warnings(m.mqtt) if m.mqtt is not None else []
 
 
 def summarise(m: Mission) -> str:
@@ -73,8 +84,14 @@ def summarise(m: Mission) -> str:
             parts.append(f"floor {g.floor_m:g} m")
         lines.append(f"  geofence    {', '.join(parts)} -> {g.action}")
     if m.mqtt is not None:
-        lines.append(f"  mqtt        {m.mqtt.host}:{m.mqtt.port} '{m.mqtt.topic_prefix}' "
-                     f"at {m.mqtt.rate_hz:g} Hz")
+        q = m.mqtt
+        login = f"user {q.username!r}" if q.username else "anonymous"
+        if q.password_source:
+            login += f" (password from {q.password_source})"
+        commands = ("commands " + "; ".join(f"{a}: {', '.join(who)}" for a, who in q.allow)
+                    if q.commands else "commands off")
+        lines.append(f"  mqtt        {q.host}:{q.port} '{q.topic_prefix}' at {q.rate_hz:g} Hz, "
+                     f"{'TLS' if q.tls is not None else 'no TLS'}, {login}, {commands}")
     if m.sitl is not None:
         moved = sum(1 for sv in m.sitl.vehicles if any(sv.origin_offset_ned_m))
         lines.append(f"  sitl        speed-up {m.sitl.speedup:g}, {len(m.sitl.obstacles)} "

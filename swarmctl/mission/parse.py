@@ -1,15 +1,14 @@
 """Mission validation: a parsed YAML document (plain dicts and lists) -> :class:`Mission`.
 
 This module owns the top level and the small sections (waypoints, flocking,
-failsafe, geofence, phases, MQTT, log); the vehicles, sitl and cross-section
-rules live in ``vehicles``, ``sitl`` and ``checks`` beside it. The first mistake found raises one
-:class:`~swarmctl.errors.MissionError` naming the field path and the reason; nothing
-is returned half-built.
+failsafe, geofence, phases, log); the vehicles, mqtt, sitl and cross-section
+rules live in ``vehicles``, ``mqtt``, ``sitl`` and ``checks`` beside it. The first
+mistake found raises one :class:`~swarmctl.errors.MissionError` naming the field path
+and the reason; nothing is returned half-built.
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -22,6 +21,7 @@ from swarmctl.flocking.params import FixedWeights, FlockParams
 from swarmctl.frames import GeoPoint
 from swarmctl.mission._positions import geo_point, obstacles_field, pair, position_from_section, position_ne
 from swarmctl.mission.checks import cross_check
+from swarmctl.mission.mqtt import parse_mqtt
 from swarmctl.mission.schema import (
     AUTOPILOTS,
     END_ACTIONS,
@@ -34,20 +34,18 @@ from swarmctl.mission.schema import (
     GroundStationSpec,
     LogSpec,
     Mission,
-    MqttSpec,
     PhaseLimit,
     PhasesSpec,
     Waypoint,
 )
 from swarmctl.mission.sitl import parse_sitl
-from swarmctl.mission.vehicles import parse_link_url, parse_vehicles, read_secret
+from swarmctl.mission.vehicles import parse_link_url, parse_vehicles
 from swarmctl.schema import (
     MAX_COUNT,
     MAX_SPEED_M_S,
     MAX_TIME_S,
     Section,
     fail,
-    show,
 )
 
 __all__ = ["parse_link_url", "parse_mission"]
@@ -107,7 +105,7 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
     geofence = _geofence(top.section("geofence"), origin)
     end = top.choice("end", END_ACTIONS, "land")
     phases = _phases(top.section("phases"))
-    mqtt = _mqtt(top.section("mqtt"), name, control_rate_hz, base_dir)
+    mqtt = parse_mqtt(top.section("mqtt"), name, control_rate_hz, base_dir)
     log = _log(top.section("log"))
     sitl = parse_sitl(top.section("sitl"), vehicles, obstacles, src)
     top.finish()
@@ -360,45 +358,7 @@ def _ground_station(sec: Section | None) -> GroundStationSpec:
     return spec
 
 
-# --- mqtt, log ---------------------------------------------------------------------------------
-
-
-def _mqtt(sec: Section | None, mission_name: str, control_rate_hz: float,
-          base_dir: Path) -> MqttSpec | None:
-    if sec is None:
-        return None
-    d = MqttSpec()
-    prefix = sec.string("topic_prefix", f"swarmctl/{_topic_safe(mission_name)}")
-    if any(c in prefix for c in "+#\0") or prefix.startswith("/") or prefix.endswith("/"):
-        sec.fail("topic_prefix", f"must not contain '+', '#' or start/end with '/', got {show(prefix)}")
-    rate = sec.number("rate_hz", d.rate_hz, minimum=0.0, exclusive_minimum=True)
-    if rate > control_rate_hz:
-        sec.fail("rate_hz", f"must not exceed control_rate_hz ({control_rate_hz:g}), got {rate:g}")
-    if sec.has("password"):
-        sec.fail("password", "inline passwords are not allowed; use password_file or password_env")
-    username = sec.string("username", "", non_empty=False)
-    password, source = read_secret(sec, "password_file", "password_env", base_dir)
-    if password is not None and not username:
-        sec.fail("username", "required with a password")
-    spec = MqttSpec(
-        host=sec.string("host", d.host),
-        port=sec.integer("port", d.port, minimum=1, maximum=65535),
-        topic_prefix=prefix,
-        client_id=sec.string("client_id", "", non_empty=False),
-        rate_hz=rate,
-        commands=sec.boolean("commands", d.commands),
-        qos=sec.integer("qos", d.qos, minimum=0, maximum=2),
-        vehicle_topics=sec.boolean("vehicle_topics", d.vehicle_topics),
-        username=username,
-        password=password,
-        password_source=source,
-    )
-    sec.finish()
-    return spec
-
-
-def _topic_safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "mission"
+# --- log (the mqtt section: swarmctl/mission/mqtt.py) -------------------------------------------
 
 
 def _log(sec: Section | None) -> LogSpec:

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AUTOPILOTS",
+    "COMMAND_ACTIONS",
     "END_ACTIONS",
     "FENCE_ACTIONS",
     "LINK_SCHEMES",
@@ -35,6 +36,7 @@ __all__ = [
     "LogSpec",
     "Mission",
     "MqttSpec",
+    "MqttTlsSpec",
     "PhaseLimit",
     "PhasesSpec",
     "SitlFault",
@@ -55,6 +57,8 @@ END_ACTIONS: tuple[str, ...] = ("land", "hold", "rtl")
 FENCE_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
 SCHEMES: tuple[str, ...] = ("adaptive", "conventional")
 LINK_SCHEMES: tuple[str, ...] = ("udpin", "udpout", "tcp", "tcpin", "serial")
+# operator commands over MQTT (docs/telemetry.md#operator-commands)
+COMMAND_ACTIONS: tuple[str, ...] = ("land", "hold", "rtl")
 PHASES: tuple[str, ...] = ("connect", "preflight", "arm", "takeoff", "mode", "flock", "land")
 
 
@@ -180,19 +184,44 @@ class GroundStationSpec:
 
 
 @dataclass(frozen=True)
+class MqttTlsSpec:
+    """TLS to the broker; paths are resolved against the mission file's directory."""
+
+    ca_file: Path | None = None           # None: the system's trusted CAs
+    cert_file: Path | None = None         # client certificate (PEM), for brokers that ask for one
+    key_file: Path | None = None          # its private key (PEM, unencrypted); None: in cert_file
+    check_hostname: bool = True           # the certificate must name mqtt.host
+
+
+@dataclass(frozen=True)
 class MqttSpec:
     host: str = "127.0.0.1"
-    port: int = 1883
+    port: int = 1883                      # 8883 by default with TLS
     topic_prefix: str = "swarmctl"
     client_id: str = ""                   # "" -> "swarmctl-<mission name>-<pid>"
     rate_hz: float = 2.0                  # telemetry publish rate
-    commands: bool = True                 # subscribe <prefix>/command for operator commands
+    # Operator commands: off unless the mission enables them. A command arrives on
+    # <prefix>/cmd/<sender>/<action>; ``allow`` maps each action to the senders that may
+    # send it. The broker's ACL is what makes <sender> trustworthy (docs/telemetry.md).
+    commands: bool = False
+    allow: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    max_payload_bytes: int = 4096         # a bigger command payload is refused unread
+    max_json_depth: int = 8               # a command payload nested deeper is refused unparsed
     qos: int = 0
     vehicle_topics: bool = True           # also one message per vehicle per period
     username: str = ""
     # from password_file / password_env, never inline; repr=False keeps it out of logs
     password: str | None = field(default=None, repr=False)
-    password_source: str | None = None
+    password_source: str | None = None    # "file:PATH" or "env:NAME", for messages
+    password_file: Path | None = None
+    tls: MqttTlsSpec | None = None        # None: plain TCP
+
+    def senders(self, action: str) -> tuple[str, ...]:
+        """The senders ``allow`` lets send ``action`` (none: nobody may)."""
+        for name, who in self.allow:
+            if name == action:
+                return who
+        return ()
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,9 @@ async def test_mqtt_land_command_lands_every_vehicle(mosquitto, tmp_path):
         "shared-port.yaml",
         waypoints=[{"name": "far", "north_m": 120.0, "east_m": 0.0}],
         geofence=None,
-        mqtt={"host": mosquitto.host, "port": mosquitto.port, "topic_prefix": "op"},
+        # commands are off unless the mission allows a sender (docs/telemetry.md#operator-commands)
+        mqtt={"host": mosquitto.host, "port": mosquitto.port, "topic_prefix": "op",
+              "commands": {"allow": {"land": ["ops"]}}},
         log={"directory": str(tmp_path / "logs"), "tlog": False, "trace": False},
     )
     summary = tmp_path / "summary.json"
@@ -34,7 +36,7 @@ async def test_mqtt_land_command_lands_every_vehicle(mosquitto, tmp_path):
                     flocking = True
                     break
         assert flocking
-        await client.publish("op/command", "land", qos=1)
+        await client.publish("op/cmd/ops/land", "", qos=1)
         code = await asyncio.wait_for(flight, 90)
     assert code == 1  # stopped before the waypoint, on purpose
     data = json.loads(summary.read_text())

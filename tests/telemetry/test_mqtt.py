@@ -41,8 +41,18 @@ def snapshot(t: float, compactness: float = 5.0) -> SwarmSnapshot:
                          waypoint_index=0, waypoint_count=2, phase="flock")
 
 
+# the recorder's client sends commands as "op" (an anonymous broker: nothing vouches for it)
+OPS = (("land", ("op",)), ("hold", ("op",)), ("rtl", ("op",)))
+
+
 def spec_for(broker: MosquittoBroker, **kw: Any) -> MqttSpec:
+    kw.setdefault("commands", True)
+    kw.setdefault("allow", OPS)
     return MqttSpec(host=broker.host, port=broker.port, topic_prefix=PREFIX, **kw)
+
+
+def cmd(action: str, sender: str = "op") -> str:
+    return f"{PREFIX}/cmd/{sender}/{action}"
 
 
 @dataclass
@@ -184,20 +194,19 @@ async def test_commands_are_validated_acked_and_queued(mosquitto: MosquittoBroke
     async with recorder(mosquitto) as rec, MqttBridge(spec_for(mosquitto), IDS,
                                                       on_command=seen.append) as bridge:
         await asyncio.wait_for(bridge.connected.wait(), DEADLINE_S)
-        await rec.client.publish(f"{PREFIX}/command",
-                                 '{"action": "land", "vehicle": "px4-2", "id": "r1"}', qos=1)
+        await rec.client.publish(cmd("land"), '{"vehicle": "px4-2", "id": "r1"}', qos=1)
         first = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
-        await rec.client.publish(f"{PREFIX}/vehicles/px4-1/command", "hold", qos=1)
+        await rec.client.publish(cmd("hold"), '{"vehicle": "px4-1"}', qos=1)
         second = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
-        await rec.client.publish(f"{PREFIX}/command", "rtl", qos=1)
+        await rec.client.publish(cmd("rtl"), "", qos=1)
         third = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
         await rec.wait_for(lambda: len(rec.payloads(f"{PREFIX}/command/ack")) == 3)
-    assert first == OperatorCommand("land", "px4-2", "r1")
-    assert second == OperatorCommand("hold", "px4-1")
-    assert third == OperatorCommand("rtl", None)
+    assert first == OperatorCommand("land", "px4-2", "r1", "op")
+    assert second == OperatorCommand("hold", "px4-1", None, "op")
+    assert third == OperatorCommand("rtl", None, None, "op")
     assert seen == [first, second, third]
     assert rec.payloads(f"{PREFIX}/command/ack")[0] == {"action": "land", "vehicle": "px4-2",
-                                                        "id": "r1"}
+                                                        "id": "r1", "sender": "op"}
     assert bridge.stats.commands == 3 and bridge.stats.rejected == 0
 
 
@@ -206,33 +215,37 @@ async def test_malformed_commands_get_an_error_reply_and_the_bridge_carries_on(
     caplog.set_level(logging.WARNING, logger="swarmctl.telemetry.mqtt")
     async with recorder(mosquitto) as rec, MqttBridge(spec_for(mosquitto), IDS) as bridge:
         await asyncio.wait_for(bridge.connected.wait(), DEADLINE_S)
-        await rec.client.publish(f"{PREFIX}/command", "{oops", qos=1)
-        await rec.client.publish(f"{PREFIX}/command", '{"action": "dance", "id": "r2"}', qos=1)
-        await rec.client.publish(f"{PREFIX}/vehicles/px4-9/command", "land", qos=1)
-        await rec.wait_for(lambda: len(rec.payloads(f"{PREFIX}/command/error")) == 3)
+        await rec.client.publish(cmd("land"), "{oops", qos=1)
+        await rec.client.publish(cmd("dance"), '{"id": "r2"}', qos=1)
+        await rec.client.publish(cmd("land"), '{"vehicle": "px4-9"}', qos=1)
+        await rec.client.publish(cmd("land", "m" * 500), "", qos=1)
+        await rec.wait_for(lambda: len(rec.payloads(f"{PREFIX}/command/error")) == 4)
         # still alive: a valid command goes through, telemetry still flows
-        await rec.client.publish(f"{PREFIX}/command", "rtl", qos=1)
-        cmd = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
+        await rec.client.publish(cmd("rtl"), "rtl", qos=1)
+        got = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
         bridge.offer(snapshot(0.0))
         await rec.wait_for(lambda: bool(rec.payloads(f"{PREFIX}/swarm/state")))
     errors = rec.payloads(f"{PREFIX}/command/error")
-    assert "invalid JSON" in errors[0]["error"]
-    assert errors[1]["id"] == "r2" and "action" in errors[1]["error"]
-    assert errors[2]["topic"] == f"{PREFIX}/vehicles/px4-9/command"
-    assert cmd == OperatorCommand("rtl")
-    assert bridge.stats.rejected == 3
-    rejected_lines = [r for r in caplog.records if "rejected" in r.getMessage()]
-    assert len(rejected_lines) == 3
-    assert all("\n" not in r.getMessage() for r in rejected_lines)
+    assert "invalid JSON" in errors[0]["error"] and errors[0]["code"] == "malformed"
+    assert errors[1]["code"] == "unknown_action" and errors[1]["action"] == "dance"
+    assert errors[2]["topic"] == cmd("land") and "px4-9" in errors[2]["error"]
+    assert errors[3]["code"] == "unauthorised" and len(errors[3]["sender"]) == 200
+    assert got == OperatorCommand("rtl", sender="op")
+    assert bridge.stats.rejected == 4
+    assert bridge.stats.refused == {"malformed": 2, "unknown_action": 1, "unauthorised": 1}
+    rejected_lines = [r for r in caplog.records if "refused" in r.getMessage()]
+    assert len(rejected_lines) == 5  # one per command, and the count at close
+    assert all("\n" not in r.getMessage() and len(r.getMessage()) < 400 for r in rejected_lines)
 
 
 async def test_retained_commands_are_refused(mosquitto: MosquittoBroker) -> None:
     async with aiomqtt.Client(mosquitto.host, mosquitto.port) as operator:
-        await operator.publish(f"{PREFIX}/command", "land", qos=1, retain=True)
+        await operator.publish(cmd("land"), "land", qos=1, retain=True)  # (empty: no retained message)
     async with recorder(mosquitto) as rec, MqttBridge(spec_for(mosquitto), IDS) as bridge:
         await rec.wait_for(lambda: bool(rec.payloads(f"{PREFIX}/command/error")))
         assert bridge.commands.empty()
-    assert "retained" in rec.payloads(f"{PREFIX}/command/error")[0]["error"]
+    error = rec.payloads(f"{PREFIX}/command/error")[0]
+    assert "retained" in error["error"] and error["code"] == "retained"
 
 
 def test_offer_is_rate_limited_and_drops_the_oldest_when_full() -> None:
@@ -279,10 +292,10 @@ async def test_reconnects_after_the_broker_restarts(mosquitto: MosquittoBroker) 
             bridge.offer(snapshot(1.0))
             await rec.wait_for(lambda: bool(rec.payloads(f"{PREFIX}/swarm/state")))
             # and commands work again on the new session
-            await rec.client.publish(f"{PREFIX}/command", "hold", qos=1)
-            cmd = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
+            await rec.client.publish(cmd("hold"), "", qos=1)
+            got = await asyncio.wait_for(bridge.commands.get(), DEADLINE_S)
     assert bridge.stats.connects == 2
-    assert cmd == OperatorCommand("hold")
+    assert got == OperatorCommand("hold", sender="op")
 
 
 async def test_close_returns_when_no_broker_ever_answers() -> None:
@@ -333,8 +346,8 @@ async def test_a_failing_command_handler_does_not_break_the_bridge(
     async with recorder(mosquitto) as rec, MqttBridge(spec_for(mosquitto), IDS,
                                                       on_command=explode) as bridge:
         await asyncio.wait_for(bridge.connected.wait(), DEADLINE_S)
-        await rec.client.publish(f"{PREFIX}/command", "land", qos=1)
-        await rec.client.publish(f"{PREFIX}/command", "hold", qos=1)
+        await rec.client.publish(cmd("land"), "", qos=1)
+        await rec.client.publish(cmd("hold"), "", qos=1)
         got = [await asyncio.wait_for(bridge.commands.get(), DEADLINE_S) for _ in range(2)]
     assert [c.action for c in got] == ["land", "hold"]
     assert bridge.stats.connects == 1 and bridge.stats.connect_failures == 0

@@ -36,7 +36,7 @@ def mission_dict(log_dir: Path, broker: MosquittoBroker | None) -> dict[str, Any
     }
     if broker is not None:
         d["mqtt"] = {"host": broker.host, "port": broker.port, "topic_prefix": "t/wired",
-                     "rate_hz": 20}
+                     "rate_hz": 20, "commands": {"allow": {"land": ["ops"]}}}
     return d
 
 
@@ -58,7 +58,7 @@ async def test_a_flight_writes_every_file_and_publishes(tmp_path: Path,
                 loop.tick_hooks[0](tick)
                 vs = tuple(vehicle(i, arrived=k == 4) for i in range(1, 5))
                 telemetry.update(swarm(tick.time_s, vs, compactness=3.0))
-            await watcher.publish("t/wired/command", "land", qos=1)
+            await watcher.publish("t/wired/cmd/ops/land", "", qos=1)
             async with asyncio.timeout(10):
                 async for message in watcher.messages:
                     received.append(str(message.topic))
