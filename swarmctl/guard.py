@@ -138,6 +138,8 @@ _FAR_M_S = 1e12
 VERLET_SKIN = 0.2
 # The chance per command the guard accepts of a longer run of lost commands (lost_run_s).
 LOST_RUN_RISK = 1e-3
+# Up to this many edges inside their margins, the cone step runs in floats (_robust_bearing_few).
+_SCALAR_CONES = 24
 # Bearing errors below this sine are the edge's own half-space (_robust_bearing).
 _TINY_SIN = 1e-6
 # Relative slack on the relevance radius, so float rounding at the boundary never drops
@@ -1056,6 +1058,8 @@ def _robust_bearing(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> t
     edges), else zero; wherever ``U >= d`` any bearing is possible and the vehicle holds.
     Returns the vehicles held and the edges (indices into ``src``) that changed a command.
     """
+    if src.size <= _SCALAR_CONES:
+        return _robust_bearing_few(c, src, nrm, sin_theta)
     unknown = sin_theta >= 1.0
     held = np.unique(src[unknown])
     # Below a microradian the cone is the edge's half-space, which the command meets already.
@@ -1112,6 +1116,65 @@ def _robust_bearing(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> t
     for x in c:
         x[held] = 0.0
     return held, changed.nonzero()[0]
+
+
+def _robust_bearing_few(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> tuple[IntArray, IntArray]:
+    """:func:`_robust_bearing` for a few edges, in floats (numpy's per-call cost dominates there)."""
+    d = len(c)
+    by: dict[int, list[int]] = {}
+    for e, v in enumerate(src.tolist()):
+        by.setdefault(v, []).append(e)
+    sins = sin_theta.tolist()
+    axes = [[-float(x[e]) for x in nrm] for e in range(src.size)]
+    held: list[int] = []
+    changed: list[int] = []
+
+    def split(x: list[float], e: int) -> tuple[float, float, list[float]]:
+        m = axes[e]
+        t = sum(xi * mi for xi, mi in zip(x, m, strict=True))
+        perp = [xi - t * mi for xi, mi in zip(x, m, strict=True)]
+        return t, math.sqrt(sum(p * p for p in perp)), perp
+
+    def within(x: list[float], e: int) -> bool:
+        t, rp, _ = split(x, e)
+        return rp <= tans[e] * t * (1.0 + 1e-9) + 1e-12
+
+    tans = [math.sqrt(1.0 - s * s) / s if _TINY_SIN < s < 1.0 else math.inf for s in sins]
+    for v, edges in by.items():
+        if any(sins[e] >= 1.0 for e in edges):
+            held.append(v)
+            changed.extend(edges)
+            continue
+        cones = [e for e in edges if sins[e] > _TINY_SIN]
+        x = [float(c[k][v]) for k in range(d)]
+        ok = [within(x, e) for e in cones]
+        if all(ok):
+            continue
+        changed.extend(cones)
+        best: list[float] | None = None
+        best_cost = math.inf
+        for e, inside in zip(cones, ok, strict=True):
+            if inside:
+                q = x
+            else:
+                t, rp, perp = split(x, e)
+                ka = tans[e]
+                beta = max((ka * rp + t) / (1.0 + ka * ka), 0.0)
+                scale = ka * beta / rp if rp > 0.0 else 0.0
+                q = [beta * mi + scale * pi for mi, pi in zip(axes[e], perp, strict=True)]
+            if all(within(q, f) for f in cones):
+                cost = sum((qi - xi) ** 2 for qi, xi in zip(q, x, strict=True))
+                if cost < best_cost:
+                    best, best_cost = q, cost
+        if best is None:
+            held.append(v)
+        else:
+            for k in range(d):
+                c[k][v] = best[k]
+    hv = np.array(sorted(held), dtype=np.intp)
+    for col in c:
+        col[hv] = 0.0
+    return hv, np.array(sorted(set(changed)), dtype=np.intp)
 
 
 @functools.cache

@@ -671,3 +671,28 @@ def test_obstacle_rows_with_nan_are_ignored() -> None:
     b = guard(pos, cmd, cmd, P, obstacles=obs[1:])
     np.testing.assert_array_equal(a.velocity, b.velocity)
     assert a.intervened[0]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([2, 3]))
+def test_cone_step_in_floats_equals_the_vectorised_one(seed, dims) -> None:
+    # A few edges take the float path, many the array path: the same commands either way.
+    import swarmctl.guard as g
+
+    rng = np.random.default_rng(seed)
+    n, e = int(rng.integers(1, 6)), int(rng.integers(1, 12))
+    src = np.sort(rng.integers(0, n, e)).astype(np.intp)
+    nrm = rng.normal(size=(e, dims))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    sin_theta = rng.choice([rng.uniform(0.0, 0.99), 1.0, 1e-9, 0.5], size=e)
+    cmd = rng.normal(0.0, 2.0, (n, dims))
+    a = tuple(np.ascontiguousarray(cmd[:, k]) for k in range(dims))
+    b = tuple(x.copy() for x in a)
+    held_a, ch_a = g._robust_bearing_few(a, src, tuple(nrm.T.copy()), sin_theta)
+    old, g._SCALAR_CONES = g._SCALAR_CONES, -1
+    try:
+        held_b, ch_b = g._robust_bearing(b, src, tuple(nrm.T.copy()), sin_theta)
+    finally:
+        g._SCALAR_CONES = old
+    np.testing.assert_allclose(np.column_stack(a), np.column_stack(b), rtol=0, atol=1e-12)
+    assert held_a.tolist() == held_b.tolist() and ch_a.tolist() == ch_b.tolist()
