@@ -1012,10 +1012,20 @@ def _guard_flat(
         if held.size:
             limit[held] = 0.0
         if coned.size:
-            engaged_new = np.union1d(engaged_new, keys[ci[coned]])
+            engaged_new = _add_sorted(engaged_new, keys[ci[coned]])
             _shrink(c, src, starts, owner, nrm, bound, cap)
 
     return c, Af & _differs(c, C), limit, engaged_new, over
+
+
+def _add_sorted(keys: NDArray[np.int64], more: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Sorted unique ``keys`` with ``more`` added (np.union1d, without sorting it all again)."""
+    more = np.unique(more)
+    at = np.searchsorted(keys, more)
+    if keys.size == 0:
+        return more
+    new = (at == keys.size) | (keys[np.minimum(at, keys.size - 1)] != more)
+    return np.insert(keys, at[new], more[new]) if new.any() else keys
 
 
 def _inside_margin(gap_full: FloatArray, was: BoolArray | None, h: float, Uf: FloatArray, src: IntArray,
@@ -1120,33 +1130,34 @@ def _robust_bearing(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> t
 
 def _robust_bearing_few(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) -> tuple[IntArray, IntArray]:
     """:func:`_robust_bearing` for a few edges, in floats (numpy's per-call cost dominates there)."""
-    d = len(c)
-    by: dict[int, list[int]] = {}
-    for e, v in enumerate(src.tolist()):
-        by.setdefault(v, []).append(e)
+    srcs = src.tolist()
     sins = sin_theta.tolist()
-    axes = [[-float(x[e]) for x in nrm] for e in range(src.size)]
+    axes = (-np.column_stack(nrm)).tolist()  # each edge's cone axis: straight apart
+    by: dict[int, list[int]] = {}
+    for e, v in enumerate(srcs):
+        by.setdefault(v, []).append(e)
     held: list[int] = []
     changed: list[int] = []
+    tans = [math.sqrt(1.0 - s * s) / s if _TINY_SIN < s < 1.0 else math.inf for s in sins]
 
-    def split(x: list[float], e: int) -> tuple[float, float, list[float]]:
-        m = axes[e]
+    def split(x: list[float], m: list[float]) -> tuple[float, float, list[float]]:
         t = sum(xi * mi for xi, mi in zip(x, m, strict=True))
         perp = [xi - t * mi for xi, mi in zip(x, m, strict=True)]
         return t, math.sqrt(sum(p * p for p in perp)), perp
 
     def within(x: list[float], e: int) -> bool:
-        t, rp, _ = split(x, e)
+        t, rp, _ = split(x, axes[e])
         return rp <= tans[e] * t * (1.0 + 1e-9) + 1e-12
 
-    tans = [math.sqrt(1.0 - s * s) / s if _TINY_SIN < s < 1.0 else math.inf for s in sins]
     for v, edges in by.items():
         if any(sins[e] >= 1.0 for e in edges):
             held.append(v)
             changed.extend(edges)
             continue
         cones = [e for e in edges if sins[e] > _TINY_SIN]
-        x = [float(c[k][v]) for k in range(d)]
+        if not cones:
+            continue
+        x = [float(col[v]) for col in c]
         ok = [within(x, e) for e in cones]
         if all(ok):
             continue
@@ -1155,25 +1166,25 @@ def _robust_bearing_few(c: Vec, src: IntArray, nrm: Vec, sin_theta: FloatArray) 
         best_cost = math.inf
         for e, inside in zip(cones, ok, strict=True):
             if inside:
-                q = x
-            else:
-                t, rp, perp = split(x, e)
-                ka = tans[e]
-                beta = max((ka * rp + t) / (1.0 + ka * ka), 0.0)
-                scale = ka * beta / rp if rp > 0.0 else 0.0
-                q = [beta * mi + scale * pi for mi, pi in zip(axes[e], perp, strict=True)]
-            if all(within(q, f) for f in cones):
+                continue  # x itself, outside another cone
+            t, rp, perp = split(x, axes[e])
+            ka = tans[e]
+            beta = max((ka * rp + t) / (1.0 + ka * ka), 0.0)
+            scale = ka * beta / rp if rp > 0.0 else 0.0
+            q = [beta * mi + scale * pi for mi, pi in zip(axes[e], perp, strict=True)]
+            if all(f == e or within(q, f) for f in cones):
                 cost = sum((qi - xi) ** 2 for qi, xi in zip(q, x, strict=True))
                 if cost < best_cost:
                     best, best_cost = q, cost
         if best is None:
             held.append(v)
         else:
-            for k in range(d):
-                c[k][v] = best[k]
+            for col, q_k in zip(c, best, strict=True):
+                col[v] = q_k
     hv = np.array(sorted(held), dtype=np.intp)
-    for col in c:
-        col[hv] = 0.0
+    if held:
+        for col in c:
+            col[hv] = 0.0
     return hv, np.array(sorted(set(changed)), dtype=np.intp)
 
 
