@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, frame_payload, frame_v2
+from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, frame_payload, frame_v2, signature_matches
 
 __all__ = ["Decoder", "Encoder", "Timesync", "mavlink", "payload_of", "signing_timestamp", "timesync_target"]
 
@@ -153,15 +153,28 @@ class Encoder:
         )
 
 
+class _CheckedMAVLink(mavlink.MAVLink):  # type: ignore[misc]
+    """pymavlink's parser, but a frame's signature is checked before its timestamp is believed
+    (pymavlink records a stream's timestamp first: one forged frame with a far-future
+    timestamp would lock the genuine ground station out of that stream)."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        if not signature_matches(self.signing.secret_key, msgbuf):
+            return False
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+
+
 class Decoder:
     """Decodes datagrams into pymavlink messages; bad data is dropped, never raised.
 
     With a signing key, unsigned or wrongly signed frames are rejected (counted in
-    ``rejected``), as PX4 and ArduPilot do once signing is set up.
+    ``rejected``), as PX4 and ArduPilot do once signing is set up. Frames of message ids
+    the dialect lacks are dropped (rejected on a signed link unless their signature holds).
     """
 
     def __init__(self, signing_key: bytes | None = None) -> None:
-        self._mav = mavlink.MAVLink(None, srcSystem=0, srcComponent=0)
+        self._key = signing_key
+        self._mav = _CheckedMAVLink(None, srcSystem=0, srcComponent=0)
         self._mav.robust_parsing = True
         if signing_key is not None:
             self._mav.signing.secret_key = signing_key
@@ -182,6 +195,10 @@ class Decoder:
             self._mav.buf_index = 0
             self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         for m in msgs or ():
+            if type(m) is mavlink.MAVLink_unknown:
+                if self._key is not None and not signature_matches(self._key, m.get_msgbuf()):
+                    self.rejected += 1
+                continue
             if m.get_type() == "BAD_DATA":
                 self.rejected += 1
                 continue

@@ -2,7 +2,11 @@
 
 Owns the sockets and moves bytes only. Each :class:`Link` is one socket with a
 default destination (PX4 multi-vehicle convention: 127.0.0.1:14540+i) that
-switches to whoever last sent it a packet, as PX4's UDP link does. A link serves
+switches to whoever last sent it a packet, as PX4's UDP link does, but only for a
+valid MAVLink frame (right CRC and, on a signed vehicle, a right signature; the
+simulator's decoder judges): garbage, a bad CRC, an unsigned or wrongly signed frame
+moves nothing, and a datagram moves it when it arrives (after the link's faults: a
+lost one was never heard). A link serves
 one vehicle or many (shared port, GCS); routing by system id is the
 simulator's. Link faults (loss, latency, jitter) are applied here, per direction.
 """
@@ -15,7 +19,7 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ["Link", "LinkFault", "open_link"]
+__all__ = ["Link", "LinkFault", "Receiver", "open_link"]
 
 log = logging.getLogger(__name__)
 
@@ -47,14 +51,20 @@ class _Protocol(asyncio.DatagramProtocol):
         log.debug("udp error on %s: %s", self.link.name, exc)
 
 
+# Decodes one datagram from addr; returns what delivers its packets, or None if it holds no
+# valid frame (then its sender is nobody the vehicle should answer).
+Receiver = Callable[[bytes, Address], Callable[[], None] | None]
+
+
 class Link:
-    """One UDP socket. ``on_datagram(data, addr)`` is called for each accepted datagram."""
+    """One UDP socket. ``on_datagram(data, addr)`` is called for each datagram that gets
+    through the link's faults; its sender becomes the remote if it holds a valid frame."""
 
     def __init__(
         self,
         name: str,
         default_remote: Address | None,
-        on_datagram: Callable[[bytes, Address], None],
+        on_datagram: Receiver,
         rng: random.Random,
         time_scale: float = 1.0,
     ) -> None:
@@ -71,6 +81,7 @@ class Link:
         self.sent_datagrams = 0
         self.sent_bytes = 0
         self.received_datagrams = 0
+        self.ignored_datagrams = 0  # arrived without a valid frame: dropped, remote unchanged
         self._pending: list[bytes] = []
         self._pending_len = 0
 
@@ -78,15 +89,22 @@ class Link:
         if self.silent:
             return
         self.received_datagrams += 1
-        self.remote = addr
         if self.fault.active:
             if self.rng.random() < self.fault.loss_fraction:
                 return
             delay = self._delay()
             if delay > 0:
-                asyncio.get_running_loop().call_later(delay, self.on_datagram, data, addr)
+                asyncio.get_running_loop().call_later(delay, self._arrived, data, addr)
                 return
-        self.on_datagram(data, addr)
+        self._arrived(data, addr)
+
+    def _arrived(self, data: bytes, addr: Address) -> None:
+        deliver = self.on_datagram(data, addr)
+        if deliver is None:
+            self.ignored_datagrams += 1
+            return
+        self.remote = addr  # before its packets are handled: their replies go to the sender
+        deliver()
 
     def _delay(self) -> float:
         d = self.fault.latency_s + self.rng.uniform(0.0, self.fault.jitter_s)

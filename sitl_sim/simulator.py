@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 from sitl_sim.autopilot import NAMES_BY_ID, STREAMS, Autopilot, default_rates_hz
 from sitl_sim.codec import Decoder, Encoder, timesync_target
 from sitl_sim.config import SimConfig
-from sitl_sim.endpoint import Link, LinkFault, open_link
+from sitl_sim.endpoint import Link, LinkFault, Receiver, open_link
 from sitl_sim.fleet import Fleet
 from sitl_sim.origins import Origins
 from sitl_sim.sensors import range_scan
@@ -420,15 +420,22 @@ class Simulator:
 
         return send
 
-    def _router(self, index: int | None) -> Callable[[bytes, tuple[str, int]], None]:
+    def _router(self, index: int | None) -> Receiver:
         decoder = Decoder(self.config.signing_key)
 
-        def on_datagram(data: bytes, addr: tuple[str, int]) -> None:
-            for msg in decoder.decode(data):
-                try:
-                    self._deliver(index, msg)
-                except Exception:  # a hostile message must never stop the simulator
-                    log.exception("error handling %s", msg.get_type())
+        def on_datagram(data: bytes, addr: tuple[str, int]) -> Callable[[], None] | None:
+            msgs = decoder.decode(data)
+            if not msgs:
+                return None  # no valid frame (or none signed right): the link ignores its sender
+
+            def deliver() -> None:
+                for msg in msgs:
+                    try:
+                        self._deliver(index, msg)
+                    except Exception:  # a hostile message must never stop the simulator
+                        log.exception("error handling %s", msg.get_type())
+
+            return deliver
 
         return on_datagram
 

@@ -23,6 +23,7 @@ __all__ = ["main"]
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fly": ("swarmctl.commands.fly", "fly a mission file against vehicles (or the bundled SITL)"),
     "check": ("swarmctl.commands.check", "validate a mission file without flying"),
+    "keygen": ("swarmctl.commands.keygen", "write a new MAVLink 2 signing key file (mode 0600)"),
     "experiment": (
         "swarmctl.commands.experiment",
         "run fast-time flocking episodes (no network) and summarise them",

@@ -34,6 +34,9 @@ class VehicleSnapshot:
     telemetry_age_s: float | None = None
     rtt_s: float | None = None
     guard_interventions: int = 0  # control ticks in which the separation guard changed its command
+    # Its packets and position samples the link's trust checks did not use (another address,
+    # implausible: docs/mavlink.md "Link trust"), since the flight started.
+    rejected: int = 0
 
     @property
     def speed_m_s(self) -> float:
@@ -55,6 +58,12 @@ class SwarmSnapshot:
     waypoint_index: int = 0
     waypoint_count: int = 0
     phase: str = ""
+    bad_packets: int = 0          # malformed, wrongly signed or unsigned (on a signed link) packets
+
+    @property
+    def rejected(self) -> int:
+        """Packets and samples the trust checks did not use, over every vehicle."""
+        return sum(v.rejected for v in self.vehicles)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -64,5 +73,7 @@ class SwarmSnapshot:
             "waypoint_index": self.waypoint_index,
             "waypoint_count": self.waypoint_count,
             "phase": self.phase,
+            "bad_packets": self.bad_packets,
+            "rejected": self.rejected,
             "vehicles": [v.to_dict() for v in self.vehicles],
         }

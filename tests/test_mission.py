@@ -91,8 +91,9 @@ def test_short_waypoint_form_and_names() -> None:
 
 
 def test_count_expands_vehicles_with_ports_and_system_ids() -> None:
+    # all interfaces, not loopback: unsigned only with signing: off (swarmctl/mission/signing.py)
     m = parse_mission(with_(vehicles=[{"count": 3, "id": "px4-{n}", "url": "udpin://:{port}",
-                                       "port": 14600, "system_id": 5}]))
+                                       "port": 14600, "system_id": 5}], signing="off"))
     assert [v.id for v in m.vehicles] == ["px4-1", "px4-2", "px4-3"]
     assert [v.system_id for v in m.vehicles] == [5, 6, 7]
     assert [v.url for v in m.vehicles] == [f"udpin://0.0.0.0:{p}" for p in (14600, 14601, 14602)]
@@ -439,7 +440,7 @@ def test_sitl_layout_explicit_start_origin_offset_and_fault() -> None:
 
 
 def test_sitl_grid_is_centred_and_spaced() -> None:
-    d = with_(vehicles=[{"count": 4, "id": "v{i}", "url": "udpin://:{port}", "port": 15000,
+    d = with_(vehicles=[{"count": 4, "id": "v{i}", "url": "udpin://127.0.0.1:{port}", "port": 15000,
                          "system_id": 1}],
               sitl={"layout": {"spacing_m": 5, "center_ne_m": [10, 10]}})
     m = parse_mission(d)
@@ -587,15 +588,15 @@ def test_yaml_booleans_where_text_belongs_get_a_quoting_hint(tmp_path: Path) -> 
 
 
 def test_altitude_layers_in_a_template() -> None:
-    m = parse_mission(with_(vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
+    m = parse_mission(with_(vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://127.0.0.1:{port}",
                                        "port": 15000, "system_id": 1, "altitude_m": 8,
                                        "altitude_step_m": 2.5}]))
     assert [v.altitude_m for v in m.vehicles] == [8.0, 10.5, 13.0]
-    err = error_of(with_(vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
+    err = error_of(with_(vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://127.0.0.1:{port}",
                                     "port": 15000, "system_id": 1, "altitude_step_m": -6}]))
     assert err.field == "vehicles[0].altitude_step_m" and "above 0" in err.reason
     err = error_of(with_(geofence={"ceiling_m": 12},
-                         vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://:{port}",
+                         vehicles=[{"count": 3, "id": "v{n}", "url": "udpin://127.0.0.1:{port}",
                                     "port": 15000, "system_id": 1, "altitude_step_m": 2}]))
     assert err.field == "vehicles[0].altitude_m" and "v3: altitude 14 m" in err.reason
 

@@ -2,8 +2,9 @@
 
 Prints a short summary and returns 0, or raises the MissionError that the CLI
 turns into one line on stderr and exit code 2. What is valid but unsafe (an MQTT
-password file others can read, commands without TLS...) is one ``warning:`` line
-each on stderr, even with ``--quiet``.
+password file others can read, commands without TLS, an unsigned link off loopback
+with ``signing: off``, a signing key file others can read...) is one ``warning:``
+line each on stderr, even with ``--quiet``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections import Counter
 
 from swarmctl.mission import Mission, load_mission
 from swarmctl.mission.mqtt import mqtt_warnings
+from swarmctl.mission.signing import is_loopback, signing_warnings
 
 __all__ = ["add_arguments", "details", "run", "summarise", "warnings"]
 
@@ -40,7 +42,10 @@ def run(args: argparse.Namespace) -> int:
 
 def warnings(m: Mission) -> list[str]:
     """What is valid but unsafe, one line each naming its field."""
-    return mqtt_warnings(m.mqtt) if m.mqtt is not None else []
+    out = signing_warnings(m)
+    if m.mqtt is not None:
+        out += mqtt_warnings(m.mqtt)
+    return out
 
 
 def summarise(m: Mission) -> str:
@@ -63,6 +68,7 @@ def summarise(m: Mission) -> str:
         + ", ".join(f"{n} {a}" for a, n in sorted(autopilots.items()))
         + f") on {len(links)} link(s)" + (f", {shared} shared" if shared else "")
         + (", signed" if any(v.signing_key for v in m.vehicles) else ""),
+        f"  signing     {_signing_text(m)}",
         f"  altitude    {alt_text} above origin",
         f"  waypoints   {len(m.waypoints)}, route {route_m:.0f} m from origin",
         f"  obstacles   {len(m.obstacles)}",
@@ -98,6 +104,16 @@ def summarise(m: Mission) -> str:
                      f"obstacle(s), {len(m.sitl.faults)} fault(s)"
                      + (f", {moved} vehicle(s) with their own EKF origin" if moved else ""))
     return "\n".join(lines)
+
+
+def _signing_text(m: Mission) -> str:
+    signed = sum(1 for v in m.vehicles if v.signing_key is not None)
+    n = len(m.vehicles)
+    if signed == n:
+        return f"{m.signing}: every link signed"
+    exposed = sum(1 for v in m.vehicles if v.signing_key is None and not is_loopback(v.link))
+    text = f"{m.signing}: {n - signed} of {n} vehicles unsigned"
+    return text + (f", {exposed} of them not on loopback" if exposed else " (loopback only)")
 
 
 def details(m: Mission) -> str:

@@ -60,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     mission = load_mission(args.mission)
+    from swarmctl.mission.signing import signing_warnings
+
+    for warning in signing_warnings(mission):  # what `swarmctl check` warns about the links
+        print(f"swarmctl fly: warning: {mission.source}: {warning}", file=sys.stderr)
     return asyncio.run(
         fly(
             mission,

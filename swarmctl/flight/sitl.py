@@ -120,6 +120,7 @@ def sitl_config(mission: Mission, work_dir: Path | None = None) -> dict[str, Any
         key_path = work_dir / "signing.key"
         work_dir.mkdir(parents=True, exist_ok=True)
         key_path.touch(mode=0o600)
+        key_path.chmod(0o600)  # an older file's mode too: the key is for this user only
         key_path.write_text(next(iter(keys)).hex(), encoding="ascii")  # type: ignore[union-attr]
         cfg["signing_key_file"] = str(key_path)
     options = dict(spec.options)

@@ -20,6 +20,7 @@ import asyncio
 import logging
 import sys
 from collections.abc import Awaitable, Callable, Coroutine, Mapping
+from dataclasses import replace
 from typing import Any
 
 from swarmctl.control import ControlLoop, FlockVehicle
@@ -85,6 +86,12 @@ class Flight:
         self.clock = clock or network.clock
         self.vehicles: list[FlockVehicle] = []
         self.results: dict[str, list[PhaseResult]] = {}
+        # Link trust: no position sample may imply more than twice the mission's top speed
+        # (and never less than the default, 20 m/s: autopilot modes fly faster than the law).
+        limits = network.trust_limits
+        top_m_s = 2.0 * mission.flocking.params.max_speed
+        if top_m_s > limits.max_speed_m_s:
+            network.trust_limits = replace(limits, max_speed_m_s=top_m_s)
         for spec in mission.vehicles:
             profile = profile_for(spec.autopilot)
             state = network.expect(spec.system_id, profile.mav_autopilot)
@@ -428,6 +435,7 @@ class Flight:
                     telemetry_age_s=None if s.global_position is None else s.position_age_s(now),
                     rtt_s=s.rtt_s,
                     guard_interventions=fv.guard_interventions,
+                    rejected=s.rejected_total,
                 )
             )
         return SwarmSnapshot(
@@ -438,6 +446,7 @@ class Flight:
             waypoint_index=self.loop.waypoint_index,
             waypoint_count=len(self.mission.waypoints),
             phase="flock" if self.loop.flocking else "",
+            bad_packets=self.network.bad_packets,
         )
 
     def _report(self) -> FlightReport:

@@ -12,7 +12,8 @@ has its own sequence number and signing link id, and every signed frame is
 stamped from the wall clock (see :meth:`Encoder.signing_timestamp`). One
 :class:`Decoder` per byte source (a UDP peer or a stream) keeps that source's
 partial-packet buffer. Malformed bytes become a ``bad`` count, never an
-exception.
+exception; frames of message ids the dialect lacks are dropped (counted bad on a
+signed link unless their signature holds).
 """
 
 from __future__ import annotations
@@ -25,7 +26,13 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarmctl.link.framing import SIGNING_EPOCH_UNIX_S, crc16_mcrf4xx, frame_payload, frame_v2
+from swarmctl.link.framing import (
+    SIGNING_EPOCH_UNIX_S,
+    crc16_mcrf4xx,
+    frame_payload,
+    frame_v2,
+    signature_matches,
+)
 
 __all__ = ["Decoder", "Encoder", "Link", "MavMessage", "mavlink", "timesync_fields"]
 
@@ -53,8 +60,25 @@ def _signing_timestamp() -> int:
     return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
+class _CheckedMAVLink(mavlink.MAVLink):  # type: ignore[misc]
+    """pymavlink's codec, but a frame's signature is checked before its timestamp is believed.
+
+    pymavlink's ``check_signature`` records a stream's timestamp before it compares the
+    signature: one forged frame (right CRC, wrong signature, a far-future timestamp) would
+    make every genuine frame after it on that (link id, system, component) stream "old".
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        if not signature_matches(self.signing.secret_key, msgbuf):
+            return False
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
+
+
+_UNKNOWN = mavlink.MAVLink_unknown
+
+
 def _make(system_id: int, component_id: int, key: bytes | None, link_id: int) -> Any:
-    mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    mav = _CheckedMAVLink(None, srcSystem=system_id, srcComponent=component_id)
     mav.robust_parsing = True  # bad bytes come back as MAVLink_bad_data, not exceptions
     if key is not None:
         if len(key) != 32:
@@ -238,7 +262,14 @@ class Decoder:
 
     def __init__(self, signing_key: bytes | None = None) -> None:
         self._mav: Any = _make(255, 190, signing_key, 0)
+        self._key = signing_key
         self.bad = 0
+
+    def _unknown_is_bad(self, msg: MavMessage) -> bool:
+        """A message id the dialect lacks: pymavlink returns it undecoded, before any CRC or
+        signature check, and with system id 0. It is never passed on; with a signing key it
+        is a bad packet unless its signature holds (without one it may be a dialect message)."""
+        return self._key is not None and not signature_matches(self._key, msg.get_msgbuf())
 
     def feed(self, data: bytes) -> list[MavMessage]:
         try:
@@ -251,7 +282,10 @@ class Decoder:
             return []
         good: list[MavMessage] = []
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
+            if type(msg) is _UNKNOWN:
+                if self._unknown_is_bad(msg):
+                    self.bad += 1
+            elif msg.get_type() == "BAD_DATA":
                 self.bad += 1
             else:
                 good.append(msg)
@@ -290,7 +324,10 @@ class Decoder:
                 # Otherwise the length is not to be trusted: resynchronise inside it.
                 i = i + length if _crc_holds(data, i, length) else _next_start(data, i + 1)
                 continue
-            out.append(msg)
+            if type(msg) is not _UNKNOWN:
+                out.append(msg)
+            elif self._unknown_is_bad(msg):
+                self.bad += 1
             i += length
         return out
 

@@ -10,9 +10,10 @@ Pure functions: the caller owns sequence numbers and signing timestamps.
 from __future__ import annotations
 
 import hashlib
+import hmac
 import struct
 
-__all__ = ["SIGNING_EPOCH_UNIX_S", "crc16_mcrf4xx", "frame_payload", "frame_v2"]
+__all__ = ["SIGNING_EPOCH_UNIX_S", "crc16_mcrf4xx", "frame_payload", "frame_v2", "signature_matches"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -84,3 +85,16 @@ def frame_payload(frame: bytes, size: int) -> bytes:
     """
     header = 10 if frame[0] == 0xFD else 6
     return bytes(frame[header : header + frame[1]]).ljust(size, b"\x00")
+
+
+def signature_matches(key: bytes | None, frame: bytes | bytearray) -> bool:
+    """Whether ``frame`` is a signed MAVLink 2 frame whose signature is right for ``key``.
+
+    The signature only: the timestamp's order on its stream is the parser's to judge, and
+    only after this holds (pymavlink records a stream's timestamp before it compares the
+    signature, so a forged frame could otherwise move the stream past every genuine one).
+    """
+    if key is None or len(frame) < 25 or frame[0] != 0xFD or not frame[2] & _INCOMPAT_SIGNED:
+        return False
+    digest = hashlib.sha256(key + bytes(frame[:-6])).digest()[:6]
+    return hmac.compare_digest(digest, bytes(frame[-6:]))

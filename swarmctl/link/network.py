@@ -14,6 +14,16 @@ then ``timesync_hz``), answers the vehicles' own TIMESYNC requests, and dates
 each GLOBAL_POSITION_INT by the vehicle's ``time_boot_ms`` through that
 vehicle's :class:`~swarmctl.link.timesync.TimesyncEstimator`; samples not newer
 than the last one kept (duplicates, reordering) are dropped.
+
+Trust (docs/mavlink.md, "Link trust"): a vehicle is bound to the address it was
+first heard from; a packet for it from anywhere else is rejected and counted
+(``VehicleState.rejected["source"]``), unless the link is signed and the packet's
+signature is newer than any heard from the vehicle (then it moves there). Every
+GLOBAL_POSITION_INT is judged by :class:`~swarmctl.link.trust.PositionCheck`
+(rate, clock, speed, displacement) before it is used. Sources are remembered only
+after a valid packet, at most ``peer_cap`` of them, and forgotten after
+``peer_expiry_s`` of silence; heartbeats and TIMESYNC go only to vehicles (with a
+mission: only to its vehicles, ``expect``), never to every address heard.
 """
 
 from __future__ import annotations
@@ -23,6 +33,7 @@ import contextlib
 import logging
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
@@ -31,7 +42,8 @@ from typing import Any
 from swarmctl.link.clock import Clock, WallClock
 from swarmctl.link.codec import Decoder, Encoder, Link, MavMessage, mavlink, timesync_fields
 from swarmctl.link.transport import Peer, Transport, open_transport
-from swarmctl.link.vehicle import GlobalPosition, SensedRanges, VehicleState
+from swarmctl.link.trust import PositionCheck, TrustLimits
+from swarmctl.link.vehicle import MAX_REJECTED_SOURCES, GlobalPosition, SensedRanges, VehicleState
 from swarmctl.urls import Endpoint, parse_url
 
 __all__ = ["CommandResult", "Network", "Tap"]
@@ -43,7 +55,6 @@ Tap = Callable[[str, bytes, float], None]
 
 _GCS_TYPE = mavlink.MAV_TYPE_GCS
 _AUTOPILOT_INVALID = mavlink.MAV_AUTOPILOT_INVALID
-_DUPLICATE_WINDOW_S = 3.0
 _RESULT_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 # type_mask bits are "ignore" flags: keep only vx, vy, vz (ignore position, accel, yaw, yaw rate).
 VELOCITY_TYPE_MASK = 0x0DC7
@@ -52,6 +63,19 @@ VELOCITY_TYPE_MASK = 0x0DC7
 _TIMESYNC_FAST_PERIOD_S = 0.1
 _TIMESYNC_FAST_ANSWERS = 8
 _TIMESYNC_FAST_REQUESTS = 30
+# Trust: a rejection is reported once per vehicle and reason (Network.problems), then logged
+# at most this often (controller seconds) with the count since.
+_REJECTION_LOG_PERIOD_S = 10.0
+_MAX_DUPLICATE_SOURCES = 16
+_GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+_WHAT = {
+    "source": "packet from another address",
+    "rate": "position above 5x its stream rate",
+    "clock_back": "position stamped back in time",
+    "clock_ahead": "position stamped ahead of its clock",
+    "speed": "position with an impossible speed",
+    "jump": "position inconsistent with its velocity",
+}
 
 
 @dataclass(frozen=True)
@@ -85,15 +109,7 @@ def _handle_heartbeat(net: Network, v: VehicleState, msg: MavMessage, src: tuple
     if msg.type == _GCS_TYPE or msg.autopilot == _AUTOPILOT_INVALID:
         return  # another ground station or a non-autopilot component
     now = net.clock.now()
-    if (
-        v.transport is not None
-        and (v.transport.endpoint.key, v.peer) != src
-        and v.heartbeat_age_s(now) < _DUPLICATE_WINDOW_S
-    ):
-        if src not in v.duplicate_sources:
-            v.duplicate_sources.add(src)
-            net.report(f"vehicle {v.system_id}: duplicate system id (also heard from {src})")
-        return
+    # (A heartbeat from another address than the vehicle's never gets here: Network._route.)
     v.component_id = msg.get_srcComponent()
     v.autopilot = msg.autopilot
     v.vehicle_type = msg.type
@@ -112,29 +128,58 @@ def _handle_heartbeat(net: Network, v: VehicleState, msg: MavMessage, src: tuple
         )
 
 
-def _handle_global_position(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+def _geodetic_ok(lat_e7: int, lon_e7: int) -> bool:
+    """A latitude and longitude in degE7 that exist (int32 fields reach 214 degrees)."""
+    return -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
+
+
+def _finite(*values: float) -> bool:
+    return all(map(math.isfinite, values))
+
+
+def _handle_global_position(net: Network, v: VehicleState, msg: MavMessage, src: tuple[str, Peer]) -> None:
+    if not _geodetic_ok(msg.lat, msg.lon):
+        net.invalid_values(v, msg)
+        return
     now = net.clock.now()
+    check = v.trust
+    rate_hz = v.requested_rates_hz.get(_GLOBAL_POSITION_INT)
+    if not check.rate_ok(now, rate_hz):
+        net.reject(v, "rate", f"{v.stats.rate_hz:.0f} packets/s, requested {rate_hz or 0:g} Hz", src)
+        return
     boot_ms = int(msg.time_boot_ms)
     vehicle_time_s: float | None = None
-    sample_time = now
+    step: tuple[float, bool] | None = None
     if boot_ms != 0:  # 0: a sender that does not stamp its samples; date them by arrival
-        unwrapped = v.boot_time.unwrap(boot_ms)
-        if unwrapped is None:
+        step = v.boot_time.peek(boot_ms)
+        if step is None:
             v.positions_dropped += 1  # not newer than the sample we hold: reordered or repeated
             return
-        vehicle_time_s, rebooted = unwrapped
-        if rebooted:
+        vehicle_time_s = step[0]
+    lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+    velocity = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
+    rejection, new_clock = check.judge(
+        now, vehicle_time_s, step is not None and step[1], lat, lon, alt, velocity, v.gps_h_acc_m, rate_hz
+    )
+    if rejection is not None:
+        net.reject(v, rejection.reason, rejection.detail, src)
+        return
+    sample_time = now
+    if step is not None and vehicle_time_s is not None:
+        v.boot_time.commit(boot_ms, step)
+        if step[1]:
             log.info("vehicle %d: time_boot_ms went back: rebooted, its clock offset is reset", v.system_id)
             v.timesync.reset()
         v.timesync.add_arrival(vehicle_time_s, now)
         sample_time = min(v.timesync.to_controller_time(vehicle_time_s), now)
+    check.accept(now, vehicle_time_s, lat, lon, alt, velocity, new_clock)
     hdg = None if msg.hdg == 65535 else msg.hdg / 100.0
     v.global_position = GlobalPosition(
-        lat_deg=msg.lat * 1e-7,
-        lon_deg=msg.lon * 1e-7,
-        alt_amsl_m=msg.alt * 1e-3,
+        lat_deg=lat,
+        lon_deg=lon,
+        alt_amsl_m=alt,
         relative_alt_m=msg.relative_alt * 1e-3,
-        velocity_ned_m_s=(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
+        velocity_ned_m_s=velocity,
         heading_deg=hdg,
         time=now,
         time_boot_ms=boot_ms or None,
@@ -159,6 +204,9 @@ def _handle_timesync(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> 
 
 
 def _handle_local_position(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+        net.invalid_values(v, msg)
+        return
     v.local_position_ned_m = (msg.x, msg.y, msg.z)
     v.local_velocity_ned_m_s = (msg.vx, msg.vy, msg.vz)
     v.local_time = net.clock.now()
@@ -180,14 +228,23 @@ def _handle_gps_raw(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> N
 
 
 def _handle_home(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    if not _geodetic_ok(msg.latitude, msg.longitude):
+        net.invalid_values(v, msg)
+        return
     v.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
 
 
 def _handle_origin(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    if not _geodetic_ok(msg.latitude, msg.longitude):
+        net.invalid_values(v, msg)
+        return
     v.ekf_origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
 
 
 def _handle_attitude(net: Network, v: VehicleState, msg: MavMessage, _: Any) -> None:
+    if not math.isfinite(msg.yaw):
+        net.invalid_values(v, msg)  # (it would turn every body-frame range scan into NaN)
+        return
     v.yaw_rad = msg.yaw
 
 
@@ -203,6 +260,9 @@ def _handle_obstacle_distance(net: Network, v: VehicleState, msg: MavMessage, _:
     distances_cm = np.asarray(msg.distances, dtype=np.float64)
     n = distances_cm.size
     step_deg = float(msg.increment_f) if msg.increment_f > 0.0 else float(msg.increment)
+    if not _finite(step_deg, msg.angle_offset):
+        net.invalid_values(v, msg)
+        return
     if step_deg <= 0.0:
         return
     bearing_deg = float(msg.angle_offset) + step_deg * np.arange(n)
@@ -257,6 +317,20 @@ def _ignore(net: Network, v: VehicleState, msg: MavMessage, src: tuple[str, Peer
     return None
 
 
+def _signing_timestamp(msg: MavMessage) -> int:
+    """The signing timestamp of a signed MAVLink 2 frame (10 us units), 0 for an unsigned one."""
+    buf = msg.get_msgbuf()
+    if len(buf) < 25 or buf[0] != 0xFD or not buf[2] & 0x01:
+        return 0
+    return int.from_bytes(bytes(buf[-12:-6]), "little")
+
+
+def _source_text(src: tuple[str, Peer]) -> str:
+    """A source for messages: "HOST:PORT on LINK", or the link itself for a point-to-point one."""
+    key, peer = src
+    return key if peer is None else f"{peer[0]}:{peer[1]} on {key}"
+
+
 class _Pending:
     def __init__(self) -> None:
         self.future: asyncio.Future[int] = asyncio.get_running_loop().create_future()
@@ -276,6 +350,9 @@ class Network:
         signing_key: bytes | None = None,
         heartbeat_hz: float = 1.0,
         timesync_hz: float = 1.0,
+        trust_limits: TrustLimits | None = None,
+        peer_cap: int | None = None,
+        peer_expiry_s: float = 30.0,
     ) -> None:
         self.clock: Clock = clock or WallClock()
         self.system_id = system_id
@@ -286,9 +363,23 @@ class Network:
         self._signing_key = signing_key
         self._heartbeat_period_s = 1.0 / heartbeat_hz
         self.transports: dict[str, Transport] = {}
+        # Sources that sent a valid packet, per link (peers of listening links), and when each
+        # was last heard (least recently heard first): at most peer_cap, forgotten after
+        # peer_expiry_s of silence unless a vehicle is bound to it.
         self._peers: dict[str, set[tuple[str, int]]] = {}
+        self._heard: OrderedDict[tuple[str, Peer], float] = OrderedDict()
         self._decoders: dict[tuple[str, Peer], Decoder] = {}
+        self._peer_cap = peer_cap
+        self.peer_expiry_s = peer_expiry_s
+        self.peers_dropped = 0  # sources forgotten: over the cap, or silent too long
         self.vehicles: dict[int, VehicleState] = {}
+        # The mission's system ids (expect); once there is one, packets of other ids are only
+        # counted here (system id -> packets), no state is kept for them.
+        self.expected: set[int] = set()
+        self.foreign_system_ids: dict[int, int] = {}
+        self._trust_limits = trust_limits or TrustLimits()
+        self._rejection_log: dict[tuple[int, str], tuple[float, int]] = {}
+        self._rejections = 0
         self.expected_autopilot: dict[int, int] = {}
         self.problems: list[str] = []
         self.taps: list[Tap] = []
@@ -350,31 +441,100 @@ class Network:
         """Declare a vehicle the mission flies; ``autopilot`` is the MAV_AUTOPILOT it must report."""
         if autopilot is not None:
             self.expected_autopilot[system_id] = autopilot
+        self.expected.add(system_id)
         return self.vehicle(system_id)
 
     def vehicle(self, system_id: int) -> VehicleState:
         v = self.vehicles.get(system_id)
         if v is None:
-            v = self.vehicles[system_id] = VehicleState(system_id)
+            v = self.vehicles[system_id] = VehicleState(system_id, trust=PositionCheck(self._trust_limits))
         return v
+
+    @property
+    def trust_limits(self) -> TrustLimits:
+        return self._trust_limits
+
+    @trust_limits.setter
+    def trust_limits(self, limits: TrustLimits) -> None:
+        """The bounds of every vehicle's position checks (the flight sets them from its mission)."""
+        self._trust_limits = limits
+        for v in self.vehicles.values():
+            v.trust.limits = limits
+
+    @property
+    def peer_cap(self) -> int:
+        """Sources remembered at most: 2 per vehicle of the mission + 16 (at least 32)."""
+        if self._peer_cap is not None:
+            return self._peer_cap
+        return max(32, 2 * len(self.expected) + 16)
+
+    @property
+    def rejected_total(self) -> int:
+        """Packets and samples rejected by the trust checks, over every vehicle."""
+        return sum(v.rejected_total for v in self.vehicles.values())
+
+    def reject(self, v: VehicleState, reason: str, detail: str, src: tuple[str, Peer]) -> None:
+        """Count a packet or sample of ``v`` not used (``reason``: swarmctl.link.trust.REASONS)
+        and say so: the first of each reason goes to ``problems``, then one warning line
+        per ``_REJECTION_LOG_PERIOD_S`` with the count since."""
+        v.rejected[reason] = v.rejected.get(reason, 0) + 1
+        self._rejections += 1
+        where = _source_text(src)
+        sources = v.rejected_sources
+        if where in sources or len(sources) < MAX_REJECTED_SOURCES:
+            sources[where] = sources.get(where, 0) + 1
+        else:
+            sources["other"] = sources.get("other", 0) + 1
+        now = self.clock.now()
+        key = (v.system_id, reason)
+        last = self._rejection_log.get(key)
+        what = _WHAT.get(reason, reason)
+        if last is None:
+            self._rejection_log[key] = (now, v.rejected[reason])
+            self.report(f"vehicle {v.system_id}: {what} rejected, from {where}: {detail}")
+        elif now - last[0] >= _REJECTION_LOG_PERIOD_S:
+            self._rejection_log[key] = (now, v.rejected[reason])
+            log.warning("vehicle %d: %d more %s rejected in %.0f s; the latest from %s: %s",
+                        v.system_id, v.rejected[reason] - last[1], what, now - last[0], where, detail)
 
     def report(self, problem: str) -> None:
         log.warning("%s", problem)
         self.problems.append(problem)
 
+    def invalid_values(self, v: VehicleState, msg: MavMessage) -> None:
+        """A well-formed message with values no vehicle sends (a latitude past 90 degrees, a
+        NaN position or yaw): dropped, counted with the bad packets."""
+        self.bad_packets += 1
+        log.debug("vehicle %d: dropping %s with impossible values", v.system_id, msg.get_type())
+
     # ------------------------------------------------------------ receiving
 
     def _on_bytes(self, data: bytes, peer: Peer, transport: Transport) -> None:
         key = transport.endpoint.key
-        if peer is not None:
-            self._peers[key].add(peer)
         dkey = (key, peer)
         decoder = self._decoders.get(dkey)
         if decoder is None:
-            decoder = self._decoders[dkey] = Decoder(self._signing_key)
+            decoder = Decoder(self._signing_key)
+            if not transport.is_datagram:  # a stream's partial packet waits for its next bytes
+                self._decoders[dkey] = decoder
         before = decoder.bad
         msgs = decoder.feed_datagram(data) if transport.is_datagram else decoder.feed(data)
         self.bad_packets += decoder.bad - before
+        if not msgs:
+            return
+        # A source becomes a peer (heartbeats go to it) and keeps a decoder only once it has
+        # sent a valid packet: garbage from anywhere must not grow these or draw heartbeats.
+        if dkey not in self._decoders:
+            self._decoders[dkey] = decoder
+        if peer is not None:
+            heard = self._heard
+            if dkey in heard:
+                heard.move_to_end(dkey)
+            else:
+                self._peers[key].add(peer)
+                if len(heard) >= self.peer_cap:
+                    self._drop_peers(self.peer_cap - 1)
+            heard[dkey] = self.clock.now()
         for msg in msgs:
             self._route(msg, transport, peer)
 
@@ -388,22 +548,112 @@ class Network:
                 tap("in", raw, time.time())
         v = self.vehicles.get(sysid)
         if v is None:
+            if self.expected:  # not one of the mission's: counted, no state kept
+                if sysid not in self.foreign_system_ids:
+                    log.warning("system id %d heard on %s; the mission does not fly it", sysid,
+                                transport.endpoint.key)
+                self.foreign_system_ids[sysid] = self.foreign_system_ids.get(sysid, 0) + 1
+                return
             v = self.vehicle(sysid)
-        now = self.clock.now()
-        v.stats.on_packet(msg.get_srcComponent(), msg.get_seq(), now)
         src = (transport.endpoint.key, peer)
-        if v.transport is None or (
-            v.heartbeat_age_s(now) >= _DUPLICATE_WINDOW_S and msg.get_msgId() == 0
-        ):
+        signature = _signing_timestamp(msg) if self._signing_key is not None else 0
+        if v.transport is None:
+            v.transport, v.peer = transport, peer  # bound to the first address it is heard from
+        elif (v.transport.endpoint.key, v.peer) != src:
+            if not self._moves(v, src, transport, signature):
+                self._reject_source(v, msg, src)
+                return
+            log.warning("vehicle %d: moved from %s to %s (%s)", sysid, _source_text(
+                (v.transport.endpoint.key, v.peer)), _source_text(src),
+                "a newer signed packet" if signature else "its connection closed")
             v.transport, v.peer = transport, peer
-        elif (v.transport.endpoint.key, v.peer) != src and msg.get_msgId() != 0:
-            return  # telemetry from a second claimant of this id: do not mix it in
-        if v.last_heartbeat is not None:  # heard from, once it has said what it is
-            v.last_heard = now
+            v.moves += 1
+        if signature > v.newest_signature:
+            v.newest_signature = signature
+        now = self.clock.now()
+        rejections = self._rejections
+        heard = v.last_heartbeat is not None  # heard from, once it has said what it is
         try:
             _HANDLERS.get(msg.get_msgId(), _ignore)(self, v, msg, src)
         except Exception:  # a malformed field must not stop the link
             log.exception("vehicle %d: cannot handle %s", sysid, msg.get_type())
+        if self._rejections == rejections:
+            # A packet the trust checks rejected is not the vehicle's: not in its link
+            # statistics (a forger's sequence numbers would read as losses), not a sign of life.
+            v.stats.on_packet(msg.get_srcComponent(), msg.get_seq(), now)
+            if heard:
+                v.last_heard = now
+
+    def _moves(self, v: VehicleState, src: tuple[str, Peer], transport: Transport, signature: int) -> bool:
+        """Whether a packet of ``v`` from ``src`` (not its address) moves it there.
+
+        Signed link: when its signature is newer than any heard from the vehicle (a copy of
+        an old packet, replayed from elsewhere, is not). Unsigned: never, unless the vehicle's
+        own connection has closed (a vehicle reconnecting to a ``tcpin`` link).
+        """
+        if self._signing_key is not None:
+            return signature > v.newest_signature
+        bound = v.transport
+        return bound is transport and not bound.has_peer(v.peer)
+
+    def _reject_source(self, v: VehicleState, msg: MavMessage, src: tuple[str, Peer]) -> None:
+        """A packet for ``v`` from another address than its own: not used, counted, reported.
+        An autopilot's heartbeat from there also makes it a duplicate system id (which
+        fails the vehicle's connect phase)."""
+        bound = (v.transport.endpoint.key if v.transport is not None else "", v.peer)
+        if (
+            msg.get_msgId() == 0
+            and msg.type != _GCS_TYPE
+            and msg.autopilot != _AUTOPILOT_INVALID
+            and src not in v.duplicate_sources
+            and len(v.duplicate_sources) < _MAX_DUPLICATE_SOURCES
+        ):
+            v.duplicate_sources.add(src)
+            self.report(f"vehicle {v.system_id}: duplicate system id (also heard from {src})")
+        self.reject(v, "source", f"{msg.get_type()}; the vehicle is bound to {_source_text(bound)}", src)
+
+    def _bound_sources(self) -> set[tuple[str, Peer]]:
+        return {(v.transport.endpoint.key, v.peer) for v in self.vehicles.values() if v.transport is not None}
+
+    def _drop_peers(self, keep: int) -> None:
+        """Forget the least recently heard sources no vehicle is bound to, down to ``keep``."""
+        bound = self._bound_sources()
+        for dkey in list(self._heard):
+            if len(self._heard) <= keep:
+                break
+            if dkey not in bound:
+                self._forget(dkey)
+
+    def _expire_peers(self, now: float) -> None:
+        """Forget sources silent for ``peer_expiry_s``, and the decoders of closed ``tcpin``
+        connections that never sent a valid packet (no vehicle's own, in either case)."""
+        horizon = now - self.peer_expiry_s
+        stale = [k for k, t in self._heard.items() if t < horizon]
+        closed = []
+        for dkey in self._decoders:
+            key, peer = dkey
+            transport = self.transports.get(key)
+            gone = transport is None or not transport.has_peer(peer)
+            if peer is not None and dkey not in self._heard and gone:
+                closed.append(dkey)
+        if not stale and not closed:
+            return
+        bound = self._bound_sources()
+        for dkey in stale:
+            if dkey not in bound:
+                self._forget(dkey)
+        for dkey in closed:
+            if dkey not in bound:
+                self._decoders.pop(dkey, None)
+
+    def _forget(self, dkey: tuple[str, Peer]) -> None:
+        key, peer = dkey
+        self._heard.pop(dkey, None)
+        self._decoders.pop(dkey, None)
+        peers = self._peers.get(key)
+        if peers is not None and peer is not None:
+            peers.discard(peer)
+        self.peers_dropped += 1
 
     # ------------------------------------------------------------ sending
 
@@ -437,8 +687,10 @@ class Network:
             _GCS_TYPE, _AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
         if transport.addresses_peers:
-            # One frame per peer, numbered on that peer's stream.
-            for peer in list(self._peers.get(transport.endpoint.key, ())):
+            # One frame per vehicle address (vehicles sharing one get one), numbered on that
+            # address's stream; never to a source that is no vehicle's.
+            peers = {v.peer for v in self.vehicles.values() if v.transport is transport} - {None}
+            for peer in peers:
                 self._emit(transport, peer, self._encoder.pack(msg, self.link_of(transport, peer)))
         else:
             self._emit(transport, None, self._encoder.pack(msg, self.link_of(transport, None)))
@@ -448,6 +700,7 @@ class Network:
         while True:
             for t in list(self.transports.values()):
                 self._send_heartbeat_on(t)
+            self._expire_peers(self.clock.now())
             deadline += self._heartbeat_period_s
             await self.clock.sleep_until(deadline)
 
@@ -609,14 +862,16 @@ class Network:
         out = []
         for msg_id, hz in rates_hz.items():
             interval_us = -1.0 if hz <= 0.0 else 1e6 / hz
-            out.append(
-                await self.command_long(
-                    system_id,
-                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (msg_id, interval_us),
-                    timeout_s=timeout_s,
-                )
+            result = await self.command_long(
+                system_id,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (msg_id, interval_us),
+                timeout_s=timeout_s,
             )
+            v = self.vehicles.get(system_id)
+            if result.accepted and v is not None and hz > 0.0:
+                v.requested_rates_hz[int(msg_id)] = float(hz)  # the position rate check's
+            out.append(result)
         return out
 
     async def request_message(self, system_id: int, msg_id: int) -> CommandResult:

@@ -90,22 +90,37 @@ class BootTimeUnwrapper:
 
     def unwrap(self, time_boot_ms: int) -> tuple[float, bool] | None:
         """(vehicle time in s, True if the vehicle rebooted), or None to drop the sample."""
+        step = self.peek(time_boot_ms)
+        if step is not None:
+            self.commit(time_boot_ms, step)
+        return step
+
+    def peek(self, time_boot_ms: int) -> tuple[float, bool] | None:
+        """What :meth:`unwrap` would answer, without taking the sample: the caller judges it
+        first (:mod:`swarmctl.link.trust`) and commits only a sample it uses."""
         raw = int(time_boot_ms) & 0xFFFFFFFF
         if self._last_raw is None:
-            self._last_raw = self._last_ms = raw
             return raw / 1000.0, False
         step = (raw - self._last_raw) % _WRAP_MS
         if step >= _WRAP_MS // 2:
             step -= _WRAP_MS  # backwards (a forward step of half the range is not plausible)
         if step > 0:
-            self._last_raw = raw
-            self._last_ms += step
-            return self._last_ms / 1000.0, False
+            return (self._last_ms + step) / 1000.0, False
         if -step < self.reboot_backward_ms:
             return None  # a duplicate (0) or overtaken by a newer sample
-        self.reboots += 1
-        self._last_raw = self._last_ms = raw
         return raw / 1000.0, True
+
+    def commit(self, time_boot_ms: int, step: tuple[float, bool]) -> None:
+        """Take the sample :meth:`peek` answered ``step`` for."""
+        raw = int(time_boot_ms) & 0xFFFFFFFF
+        if step[1]:
+            self.reboots += 1
+        if self._last_raw is None or step[1]:
+            self._last_ms = raw
+        else:
+            forward = (raw - self._last_raw) % _WRAP_MS
+            self._last_ms += forward
+        self._last_raw = raw
 
 
 class TimesyncEstimator:

@@ -47,6 +47,10 @@ class Transport:
     def send(self, data: bytes, peer: Peer = None) -> None:
         raise NotImplementedError
 
+    def has_peer(self, peer: Peer) -> bool:
+        """Whether ``peer`` can still be reached here (False: a closed ``tcpin`` connection)."""
+        return True
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -230,6 +234,10 @@ class TcpServerTransport(Transport):
             return None
         addr = self._server.sockets[0].getsockname()
         return (str(addr[0]), int(addr[1]))
+
+    def has_peer(self, peer: Peer) -> bool:
+        conn = self.connections.get(peer) if peer is not None else None
+        return conn is not None and not conn.is_closing()
 
     def send(self, data: bytes, peer: Peer = None) -> None:
         conn = self.connections.get(peer) if peer is not None else None

@@ -10,6 +10,10 @@ Times: ``GlobalPosition.time`` is when a sample arrived (controller clock);
 through the vehicle's :class:`~swarmctl.link.timesync.TimesyncEstimator`
 (``VehicleState.timesync``). Ages (``position_age_s``) are counted from the
 measurement, so latency counts.
+
+Trust (:mod:`swarmctl.link.trust`, docs/mavlink.md "Link trust"): a vehicle is bound
+to the address it was first heard from (``transport``, ``peer``); ``rejected`` counts
+what was not used, by reason, and ``rejected_sources`` where it came from.
 """
 
 from __future__ import annotations
@@ -22,10 +26,13 @@ from numpy.typing import NDArray
 
 from swarmctl.link.timesync import BootTimeUnwrapper, TimesyncEstimator
 from swarmctl.link.transport import Peer, Transport
+from swarmctl.link.trust import PositionCheck
 
-__all__ = ["GlobalPosition", "LinkStats", "SensedRanges", "VehicleState"]
+__all__ = ["MAX_REJECTED_SOURCES", "GlobalPosition", "LinkStats", "SensedRanges", "VehicleState"]
 
 FloatArray = NDArray[np.float64]
+
+MAX_REJECTED_SOURCES = 16  # addresses remembered per vehicle in VehicleState.rejected_sources
 
 # LinkStats.recent_loss averages over about this many packets.
 LOSS_WINDOW = 100
@@ -141,6 +148,22 @@ class VehicleState:
     timesync: TimesyncEstimator = field(default_factory=TimesyncEstimator)
     boot_time: BootTimeUnwrapper = field(default_factory=BootTimeUnwrapper)
     positions_dropped: int = 0  # GLOBAL_POSITION_INT not newer than the last one kept
+    # Link trust: the baseline each position sample is judged against, what was rejected
+    # (reason -> count, swarmctl.link.trust.REASONS) and from where (at most
+    # MAX_REJECTED_SOURCES addresses, the rest as "other"), the newest signing timestamp
+    # heard from its bound address, how often a signed packet moved it, the stream rates
+    # it accepted (message id -> Hz).
+    trust: PositionCheck = field(default_factory=PositionCheck)
+    rejected: dict[str, int] = field(default_factory=dict)
+    rejected_sources: dict[str, int] = field(default_factory=dict)
+    newest_signature: int = 0
+    moves: int = 0
+    requested_rates_hz: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def rejected_total(self) -> int:
+        """Packets and samples of this vehicle that the trust checks did not use."""
+        return sum(self.rejected.values())
 
     @property
     def rtt_s(self) -> float | None:

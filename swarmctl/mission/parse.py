@@ -38,6 +38,7 @@ from swarmctl.mission.schema import (
     PhasesSpec,
     Waypoint,
 )
+from swarmctl.mission.signing import check_signing, parse_signing
 from swarmctl.mission.sitl import parse_sitl
 from swarmctl.mission.vehicles import parse_link_url, parse_vehicles
 from swarmctl.schema import (
@@ -65,7 +66,7 @@ MAX_CEILING_M = 10_000.0        # geofence ceiling and floor above the origin
 TOP_LEVEL_KEYS = (
     "name", "description", "origin", "altitude_m", "autopilot", "arrival_radius_m",
     "control_rate_hz", "vehicles", "waypoints", "obstacles", "flocking", "failsafe",
-    "geofence", "end", "phases", "ground_station", "mqtt", "log", "sitl",
+    "geofence", "end", "phases", "ground_station", "mqtt", "log", "sitl", "signing",
 )
 
 
@@ -108,6 +109,7 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
     mqtt = parse_mqtt(top.section("mqtt"), name, control_rate_hz, base_dir)
     log = _log(top.section("log"))
     sitl = parse_sitl(top.section("sitl"), vehicles, obstacles, src)
+    signing = parse_signing(top)
     top.finish()
 
     mission = Mission(
@@ -128,8 +130,10 @@ def parse_mission(data: Any, source: str | Path | None = None) -> Mission:
         mqtt=mqtt,
         log=log,
         sitl=sitl,
+        signing=signing,
     )
     cross_check(mission, entry_of, src)
+    check_signing(mission, entry_of, src)
     return mission
 
 

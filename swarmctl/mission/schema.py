@@ -301,6 +301,9 @@ class Mission:
     mqtt: MqttSpec | None = None
     log: LogSpec = LogSpec()
     sitl: SitlSpec | None = None
+    # MAVLink 2 signing: "auto" needs a key on every link that is not loopback, "required"
+    # on every link, "off" flies unsigned links anywhere (swarmctl/mission/signing.py)
+    signing: str = "auto"
 
     def links(self) -> dict[str, tuple[VehicleSpec, ...]]:
         """Vehicles grouped by link URL: the link layer opens each URL once."""

@@ -449,6 +449,7 @@ def vehicle_payload(v: VehicleSnapshot, time_s: float) -> str:
         "telemetry_age_s": v.telemetry_age_s,
         "rtt_s": v.rtt_s,
         "guard_interventions": v.guard_interventions,
+        "rejected": v.rejected,
         "stale": v.stale,
         "lost": v.lost,
         "crashed": v.crashed,

@@ -7,7 +7,8 @@ crashed and lost vehicles (flags are sticky: a vehicle lost once is reported
 lost, with when), mean compactness, the minimum separation between flying
 vehicles, the pairs that came closer than ``conflict_distance_m`` (the mission's
 failsafe.min_separation_m), duration, waypoints reached, per vehicle the median
-and maximum telemetry age and TIMESYNC round trip and, when given, the
+and maximum telemetry age and TIMESYNC round trip, the packets and samples the
+link's trust checks rejected (and the link's bad packets) and, when given, the
 control loop's tick timing. The controller may pass its own per-tick figures (it
 sees every tick; the accumulator may see fewer).
 """
@@ -51,6 +52,8 @@ class VehicleOutcome:
     telemetry_age_max_s: float | None = None
     rtt_median_s: float | None = None
     rtt_max_s: float | None = None
+    # its packets and position samples the link's trust checks did not use (docs/mavlink.md)
+    rejected: int = 0
 
     @property
     def outcome(self) -> str:
@@ -76,6 +79,13 @@ class FlightSummary:
     # logs of this flight that could not be written (tlog, trace, a summary copy): one line
     # each naming the file and the error; they never change the flight's outcome
     log_errors: tuple[str, ...] = ()
+    # packets dropped as malformed, unsigned or wrongly signed (on a signed link)
+    bad_packets: int = 0
+
+    @property
+    def rejected(self) -> int:
+        """Packets and samples of the vehicles that the link's trust checks did not use."""
+        return sum(v.rejected for v in self.vehicles)
 
     @property
     def arrived(self) -> tuple[str, ...]:
@@ -114,6 +124,8 @@ class FlightSummary:
             "timing": dict(self.timing),
             "notes": list(self.notes),
             "log_errors": list(self.log_errors),
+            "bad_packets": self.bad_packets,
+            "rejected": self.rejected,
             "conflict_distance_m": self.conflict_distance_m,
             "conflicts": [{"vehicles": [a, b], "closest_m": d} for a, b, d in self.conflicts],
             "vehicles": [
@@ -133,6 +145,7 @@ class FlightSummary:
                     "telemetry_age_max_s": v.telemetry_age_max_s,
                     "rtt_median_s": v.rtt_median_s,
                     "rtt_max_s": v.rtt_max_s,
+                    "rejected": v.rejected,
                 }
                 for v in self.vehicles
             ],
@@ -177,6 +190,11 @@ class FlightSummary:
         lines += [f"  {v.vehicle_id}: {v.outcome}, ended in {v.final_phase}"
                   + (f" ({v.note})" if v.note else "") for v in others]
         lines += _link_lines(self.vehicles)
+        if self.bad_packets or self.rejected:
+            most = sorted((v for v in self.vehicles if v.rejected), key=lambda v: -v.rejected)[:3]
+            lines.append(f"  link trust: {self.bad_packets} bad packets, {self.rejected} rejected"
+                         + (" (" + ", ".join(f"{v.vehicle_id} {v.rejected}" for v in most) + ")"
+                            if most else ""))
         t = self.timing
         if t:
             def ms(key: str) -> str:
@@ -324,6 +342,7 @@ class SummaryAccumulator:
                 telemetry_age_max_s=self._age.get(v.vehicle_id, none).maximum(),
                 rtt_median_s=self._rtt.get(v.vehicle_id, none).median(),
                 rtt_max_s=self._rtt.get(v.vehicle_id, none).maximum(),
+                rejected=v.rejected,
             )
             for v in vehicles
         )
@@ -347,6 +366,7 @@ class SummaryAccumulator:
             notes=notes,
             conflicts=tuple((a, b, d) for (a, b), d in sorted(self._conflicts.items())),
             conflict_distance_m=self.conflict_distance_m,
+            bad_packets=last.bad_packets if last is not None else 0,
         )
 
 

@@ -2,8 +2,9 @@
 
 On a terminal: a fixed-width table redrawn in place (rich ``Live``) (per vehicle: phase, mode, position,
 altitude, speed, neighbours, link quality, heartbeat age, telemetry age (of the
-newest position measurement), TIMESYNC round trip, flags; swarm:
-elapsed, phase, waypoint, compactness, counts). Vehicles in trouble (crashed,
+newest position measurement), TIMESYNC round trip, packets and samples rejected by
+the link's trust checks, flags; swarm: elapsed, phase, waypoint, compactness,
+counts, bad packets and rejected ones). Vehicles in trouble (crashed,
 lost, stale) are listed first, and rows are capped to the terminal height so
 250 vehicles stay readable and cheap. When stdout is not a terminal (CI, a pipe,
 a log file): one plain status line per ``plain_interval_s`` of flight time, plus
@@ -46,6 +47,13 @@ def _counts(snap: SwarmSnapshot) -> str:
         k = sum(1 for v in snap.vehicles if getattr(v, flag))
         if k:
             parts.append(f"{k} {flag}")
+    # link trust (docs/mavlink.md): packets dropped as malformed or wrongly signed, and
+    # packets and samples of the vehicles not used (another address, implausible)
+    if snap.bad_packets:
+        parts.append(f"{snap.bad_packets} bad packets")
+    rejected = snap.rejected
+    if rejected:
+        parts.append(f"{rejected} rejected")
     return ", ".join(parts)
 
 
@@ -81,7 +89,7 @@ _COLUMNS = (
     _Column("north m", 7, True, 6), _Column("east m", 7, True, 6), _Column("alt m", 5, True, 7),
     _Column("m/s", 4, True, 5), _Column("nbrs", 4, True, 3), _Column("link", 4, True, 4),
     _Column("hb s", 4, True, 2), _Column("age s", 5, True, 4), _Column("rtt ms", 6, True, 2),
-    _Column("flags", 5, False, 9),
+    _Column("rej", 3, True, 3), _Column("flags", 5, False, 9),
 )
 
 
@@ -102,7 +110,7 @@ def _cells(v: VehicleSnapshot) -> tuple[str, ...]:
     return (v.vehicle_id, str(v.system_id), v.phase, v.mode, "yes" if v.armed else "no",
             _m(n), _m(e), _m(-d), _m(v.speed_m_s), str(v.neighbour_count),
             f"{100 * v.link_quality:.0f}%", _m(v.heartbeat_age_s), _age(v.telemetry_age_s),
-            _rtt(v.rtt_s), vehicle_flags(v))
+            _rtt(v.rtt_s), str(v.rejected) if v.rejected else "-", vehicle_flags(v))
 
 
 def _layout(rows: list[tuple[str, ...]], width: int | None) -> list[tuple[int, int, bool]]:

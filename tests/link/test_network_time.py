@@ -75,27 +75,40 @@ async def test_fresh_samples_of_old_measurements_are_as_old_as_their_stamps() ->
 
 
 async def test_reordered_and_repeated_positions_are_dropped_and_a_reboot_starts_over() -> None:
+    def lat(k: int) -> float:
+        return LAT + k * 1e-6  # 11 cm apart: a vehicle standing still (link trust: no jumps)
+
+    def at(k: int) -> bool:
+        gp = v.global_position
+        return gp is not None and abs(gp.lat_deg - lat(k)) < 2e-7  # (the fake truncates to 1e-7)
+
     async with Network(timesync_hz=0.0) as net:  # no TIMESYNC: the arrival fallback
         fake = await _vehicle(net, timesync=False)
         v = net.vehicles[3]
-        for boot_ms, lat in ((10_000, 1.0), (10_000, 2.0), (9_900, 3.0), (10_100, 4.0)):
-            fake.global_position(lat, LON, ALT, time_boot_ms=boot_ms)
+        for boot_ms, k in ((10_000, 1), (10_000, 2), (9_900, 3), (10_100, 4)):
+            fake.global_position(lat(k), LON, ALT, time_boot_ms=boot_ms)
             await asyncio.sleep(0.01)
-        assert await until(lambda: v.global_position is not None and v.global_position.lat_deg == 4.0)
+        assert await until(lambda: at(4))
         assert v.positions_dropped == 2  # the repeat of 10 000 ms and the older 9 900 ms
         gp = v.global_position
         assert gp is not None and gp.time_boot_ms == 10_100 and gp.vehicle_time_s == 10.1
         assert v.timesync.source == ARRIVAL and not fake.of_type("TIMESYNC")
-        # 9.6 s back: the vehicle rebooted. Its sample is kept and its clock offset learnt anew.
+        # 9.6 s back while its clock still sends: a second sender, rejected (link trust) ...
+        fake.global_position(lat(5), LON, ALT, time_boot_ms=500)
+        assert await until(lambda: v.rejected.get("clock_back") == 1)
+        assert at(4) and v.boot_time.reboots == 0
+        # ... but once the old clock has been quiet for a second, the vehicle rebooted: its
+        # sample is kept and its clock offset learnt anew.
+        await asyncio.sleep(1.1)
         resets = v.timesync.resets
-        fake.global_position(5.0, LON, ALT, time_boot_ms=500)
-        assert await until(lambda: v.global_position is not None and v.global_position.lat_deg == 5.0)
+        fake.global_position(lat(5), LON, ALT, time_boot_ms=600)
+        assert await until(lambda: at(5))
         assert v.boot_time.reboots == 1 and v.timesync.resets == resets + 1
         gp = v.global_position
         assert gp is not None and gp.sample_time == gp.time  # the only sample: zero latency assumed
         # An unstamped sample (time_boot_ms 0) is taken as measured on arrival.
-        fake.global_position(6.0, LON, ALT)
-        assert await until(lambda: v.global_position is not None and v.global_position.lat_deg == 6.0)
+        fake.global_position(lat(6), LON, ALT)
+        assert await until(lambda: at(6))
         gp = v.global_position
         assert gp is not None and gp.time_boot_ms is None and gp.sample_time == gp.time
         fake.close()
