@@ -28,6 +28,8 @@ def mission_with(url: str) -> dict[str, Any]:
         "altitude_m": 10.0,
         "vehicles": [{"id": "a", "url": url, "system_id": 1}],
         "waypoints": [{"north_m": 50.0, "east_m": 0.0}],
+        # URLs, not link trust: off-loopback links may fly unsigned here (tests/test_check.py has signing)
+        "signing": "off",
     }
 
 

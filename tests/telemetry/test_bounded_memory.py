@@ -151,7 +151,8 @@ def _synthetic(n: int) -> tuple[SimpleNamespace, SimpleNamespace]:
 def test_the_recorders_memory_does_not_grow_with_ticks(tmp_path: Path) -> None:
     """10 vehicles, 64 KiB chunks: 6 000 ticks (12 MB of records) go to the file while the
     memory traced after 1 000 ticks and after 6 000 differs by the recorder's chunk buffers
-    (at most ``buffers`` of them, allocated as the writer needs them) and nothing else."""
+    (at most ``buffers`` of them, allocated as the writer needs them) and less than one chunk
+    more (the writer's state)."""
     n, chunk = 10, 64 * 1024
     rec = TraceRecorder([f"v{i}" for i in range(n)], path=tmp_path / "long.trace.npz",
                         chunk_bytes=chunk, drop_when_behind=False)
@@ -170,7 +171,9 @@ def test_the_recorders_memory_does_not_grow_with_ticks(tmp_path: Path) -> None:
         tracemalloc.stop()
     row = rec._dtype.itemsize  # type: ignore[union-attr]
     assert 6000 * row > 12_000_000, "the flight's records, for scale"
-    assert late - early - (late_chunks - early_chunks) < 16 * 1024, (early, late, early_chunks, late_chunks)
+    # What else may differ: the writer thread's compressor state and the piece it is writing
+    # (under load it is caught mid-chunk), bounded by one chunk: against 10 MB of records.
+    assert late - early - (late_chunks - early_chunks) < chunk, (early, late, early_chunks, late_chunks)
     assert late_chunks <= rec.max_buffers * chunk, "at most `buffers` chunks held"
     rec.save(tmp_path / "long.trace.npz")
     with np.load(tmp_path / "long.trace.npz") as z:
