@@ -78,6 +78,7 @@ def test_a_forged_source_address_and_system_id_are_detected_on_an_unsigned_link(
     assert source.startswith("127.0.0.1:") and count == sum(rejected["px4-1"].values())
 
 
+@pytest.mark.long
 @pytest.mark.timeout(150)
 async def test_a_second_socket_sending_as_the_vehicle_is_not_used() -> None:
     """The loopback forgery (no namespace needed): another port, the vehicle's system id."""
@@ -89,6 +90,7 @@ async def test_a_second_socket_sending_as_the_vehicle_is_not_used() -> None:
     assert source.startswith("127.0.0.1:") and count == r["forged_sent"]
 
 
+@pytest.mark.long
 @pytest.mark.timeout(400)
 async def test_gnss_noise_and_a_slow_lossy_jittery_link_never_trip_the_checks() -> None:
     """2 m of GNSS noise (5 s correlation), 1 s latency, 800 ms jitter, 50 % loss each way
