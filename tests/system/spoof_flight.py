@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from bench.fault_matrix import _min_airborne_distance
 from sitl_sim.simulator import Simulator
 from swarmctl.flight import Flight
 from swarmctl.mission import Mission
@@ -84,18 +85,6 @@ class Forger:
 
     def close(self) -> None:
         self.sock.close()
-
-
-def _min_airborne_distance(sim: Simulator) -> float:
-    p = np.asarray(sim.positions_ned_m, dtype=np.float64)
-    up = np.array([not sim.truth(ap.system_id).crashed and -p[i, 2] > 1.0
-                   for i, ap in enumerate(sim.autopilots)])  # fmt: skip
-    q = p[up]
-    if len(q) < 2:
-        return math.inf
-    d = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=-1)
-    np.fill_diagonal(d, np.inf)
-    return float(d.min())
 
 
 def mission_for(signed: bool, speedup: float, key_dir: Path) -> Mission:
