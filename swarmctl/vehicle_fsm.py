@@ -17,7 +17,9 @@ Rules the table encodes (and the tests check):
 - at shutdown every airborne vehicle gets a stop action (land, hold or return),
   or already has one;
 - a vehicle held because its telemetry went stale rejoins the flock when its
-  telemetry returns (STALE -> REJOINING -> FLOCKING).
+  telemetry returns (STALE -> REJOINING -> FLOCKING), and one an operator held
+  rejoins when the operator resumes it (HOLDING -> REJOINING -> FLOCKING; the
+  supervisor sends RESUME only for an operator's hold while the flock flies).
 
 Events that come for an earlier state (``Event.for_state``; e.g. a phase task
 that finished just as an operator command moved the vehicle on) are ignored.
@@ -79,6 +81,7 @@ class EventKind(StrEnum):
     FENCE_BREACH = "fence_breach"  # (action: the fence action)
     SEPARATION_BREACH = "separation_breach"  # closer than failsafe.min_separation_m to another
     OPERATOR = "operator"  # a command for this vehicle (action: land / hold / rtl)
+    RESUME = "resume"  # the operator's "rejoin the flock" for a vehicle it held
     MISSION_END = "mission_end"  # the flight is over (action: the mission's end action)
     SHUTDOWN = "shutdown"  # signal, operator stop, dead task (action: the stop action)
 
@@ -178,6 +181,7 @@ def _table() -> dict[tuple[State, EventKind], Rule]:
     on(_PRE_ARM, E.OPERATOR, Rule(S.CANCELLED, (A.CANCEL,)))
     on((*AIRBORNE, S.LOST), E.OPERATOR, Rule(BY_ACTION, (A.CANCEL, A.COMMAND)))
     on(S.FAILED, E.OPERATOR, Rule(S.FAILED, (A.COMMAND,)))
+    on(S.HOLDING, E.RESUME, Rule(S.REJOINING, (A.CANCEL, A.RUN_ENTER)))
     for kind in (E.MISSION_END, E.SHUTDOWN):
         on(_PRE_ARM, kind, Rule(S.CANCELLED, (A.CANCEL,)))
         on(S.ARMING, kind, Rule(S.LANDING, (A.CANCEL, A.LAND)))  # on the ground: land = disarm
@@ -247,6 +251,8 @@ class VehicleFsm:
                 command = None
         if event.kind is EventKind.OPERATOR and event.action is not None:
             self.intent = event.action
+        elif event.kind is EventKind.RESUME:
+            self.intent = None  # back under the law: the mission's end action applies again
         if command is not None:
             self.commanded = command
         if after is State.FLOCKING:

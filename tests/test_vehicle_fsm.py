@@ -61,6 +61,25 @@ def test_an_operator_hold_is_final_for_the_end_action_but_not_for_a_shutdown_lan
     assert f.apply(Event(E.SHUTDOWN, "land")).after is State.LANDING
 
 
+def test_an_operator_hold_resumed_rejoins_the_flock_and_the_end_action_applies_again():
+    f = _flying()
+    f.apply(Event(E.OPERATOR, "hold"))
+    t = f.apply(Event(E.RESUME, reason="operator command resume"))
+    assert t.after is State.REJOINING and Action.RUN_ENTER in t.actions and Action.CANCEL in t.actions
+    assert f.intent is None
+    assert f.apply(Event(E.PHASE_OK, for_state=State.REJOINING)).after is State.FLOCKING
+    assert f.apply(Event(E.MISSION_END, "land")).after is State.LANDING  # no hold intent left
+
+
+def test_resume_means_nothing_outside_a_hold():
+    for state_of in (lambda f: None, lambda f: f.apply(Event(E.OPERATOR, "land"))):
+        f = _flying()
+        state_of(f)
+        before = f.state
+        t = f.apply(Event(E.RESUME))
+        assert t.after is before and not t.actions
+
+
 def test_a_stale_vehicle_is_held_and_rejoins_when_its_telemetry_returns():
     f = _flying()
     t = f.apply(Event(E.TELEMETRY_STALE, "hold", "telemetry 1.2 s old"))

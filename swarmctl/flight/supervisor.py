@@ -138,6 +138,30 @@ class Flight:
             raise ValueError(f"no vehicle {vehicle_id!r} in this mission")
         self.dispatch(fv, Event(EventKind.OPERATOR, _as_stop_action(action), f"operator command {action}"))
 
+    def resume(self, vehicle_id: str | None = None) -> list[str]:
+        """The operator's "rejoin the flock" for a vehicle it held (None: every such vehicle).
+
+        Only while the flock flies, and only for a vehicle held by an operator command
+        (a fence or a failed rejoin holds for a reason the operator has not seen to).
+        Returns the ids resumed; ValueError (one line) when there is none to resume.
+        """
+        if not self.loop.flocking or self._stop.is_set():
+            raise ValueError("resume: the flock is not flying (the flight is ending or has not begun)")
+        if vehicle_id is not None:
+            fv = next((f for f in self.vehicles if f.spec.id == vehicle_id), None)
+            if fv is None:
+                raise ValueError(f"no vehicle {vehicle_id!r} in this mission")
+            candidates = [fv]
+        else:
+            candidates = list(self.vehicles)
+        held = [fv for fv in candidates if fv.fsm.state is State.HOLDING and fv.fsm.intent == "hold"]
+        if not held:
+            who = vehicle_id or "no vehicle"
+            raise ValueError(f"resume: {who} is not held by an operator's hold command")
+        for fv in held:
+            self.dispatch(fv, Event(EventKind.RESUME, reason="operator command resume"))
+        return [fv.spec.id for fv in held]
+
     # ------------------------------------------------------------ the one place states change
 
     def dispatch(self, fv: FlockVehicle, event: Event) -> None:

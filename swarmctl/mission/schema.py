@@ -58,7 +58,7 @@ FENCE_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
 SCHEMES: tuple[str, ...] = ("adaptive", "conventional")
 LINK_SCHEMES: tuple[str, ...] = ("udpin", "udpout", "tcp", "tcpin", "serial")
 # operator commands over MQTT (docs/telemetry.md#operator-commands)
-COMMAND_ACTIONS: tuple[str, ...] = ("land", "hold", "rtl")
+COMMAND_ACTIONS: tuple[str, ...] = ("land", "hold", "rtl", "resume")
 PHASES: tuple[str, ...] = ("connect", "preflight", "arm", "takeoff", "mode", "flock", "land")
 
 

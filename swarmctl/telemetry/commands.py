@@ -38,8 +38,9 @@ __all__ = [
     "parse_command",
 ]
 
-# No "resume": an all-vehicle hold ends the flight, so there is nothing to resume into.
-Action = Literal["land", "hold", "rtl"]
+# "resume" puts vehicles an operator held back in the flock. An all-vehicle hold ends the
+# flight, so "resume" for every vehicle resumes those held one by one.
+Action = Literal["land", "hold", "rtl", "resume"]
 ACTIONS: tuple[str, ...] = COMMAND_ACTIONS
 MAX_PAYLOAD_BYTES = 4096
 MAX_JSON_DEPTH = 8

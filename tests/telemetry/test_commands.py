@@ -30,7 +30,7 @@ def parse(payload: bytes | str, action: str = "land", sender: str | None = "alic
 
 
 def test_the_actions_are_the_missions() -> None:
-    assert ACTIONS == COMMAND_ACTIONS == ("land", "hold", "rtl")
+    assert ACTIONS == COMMAND_ACTIONS == ("land", "hold", "rtl", "resume")
 
 
 @pytest.mark.parametrize(
@@ -57,7 +57,7 @@ def test_valid_commands(payload: bytes, action: str, expected: OperatorCommand) 
     [
         (b"fly", "land", "expected nothing, 'land' or a JSON object", "malformed"),
         (b"hold", "land", "expected nothing, 'land'", "malformed"),
-        (b"", "resume", "unknown action 'resume'", "unknown_action"),
+        (b"", "pause", "unknown action 'pause'", "unknown_action"),
         (b"{not json", "land", "invalid JSON", "malformed"),
         (b"[1, 2]", "land", "expected a JSON object", "malformed"),
         (b'"land"', "land", "expected nothing", "malformed"),

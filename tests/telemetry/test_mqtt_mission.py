@@ -104,7 +104,7 @@ def test_commands_enabled_false_keeps_the_list_and_refuses_everything(tmp_path: 
         ({"commands": "yes"}, "mqtt.commands", "expected false or a mapping"),
         ({"commands": {}}, "mqtt.commands.allow", "required"),
         ({"commands": {"allow": {}}}, "mqtt.commands.allow", "name at least one action"),
-        ({"commands": {"allow": {"resume": ["a"]}}}, "mqtt.commands.allow.resume", "unknown key"),
+        ({"commands": {"allow": {"pause": ["a"]}}}, "mqtt.commands.allow.pause", "unknown key"),
         ({"commands": {"allow": {"land": []}}}, "mqtt.commands.allow.land", "an empty list"),
         ({"commands": {"allow": {"land": "alice"}}}, "mqtt.commands.allow.land", "expected a list"),
         ({"commands": {"allow": {"land": ["a/b"]}}}, "mqtt.commands.allow.land[0]", "one MQTT topic level"),
