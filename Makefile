@@ -27,6 +27,7 @@ lint: $(STAMP)
 
 test: $(STAMP)
 	@scripts/ensure-mosquitto
+	@scripts/ensure-chromium
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 	$(BIN)/lint-imports

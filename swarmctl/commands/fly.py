@@ -22,6 +22,7 @@ import logging
 import signal
 import sys
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,7 @@ __all__ = ["add_arguments", "fly", "run"]
 log = logging.getLogger(__name__)
 
 _SNAPSHOT_HZ = 4.0
+_CONSOLE_HZ = 10.0  # with --web: the console's rate (MQTT and the view keep their own)
 # The signals that end a flight cleanly the first time, and at once the second.
 _SIGNAL_NAMES: dict[int, str] = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
 
@@ -49,6 +51,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="what Ctrl-C does to airborne vehicles (default: the mission's end action)",
     )
+    parser.add_argument(
+        "--web", metavar="[HOST:]PORT", default=None,
+        help="serve the operator console on this address (127.0.0.1 unless a host is given; "
+             "port 0: a free one); the URL with the command token is printed at start",
+    )
+    parser.add_argument("--web-tile-url", metavar="URL", default=None,
+                        help="map tiles for the console, e.g. https://tile.openstreetmap.org/{z}/{x}/{y}.png "
+                             "(default: none; the map needs no internet)")
+    parser.add_argument("--web-cert", metavar="PEM", default=None,
+                        help="serve the console over TLS: certificate")
+    parser.add_argument("--web-key", metavar="PEM", default=None, help="... and its private key")
     parser.add_argument("-v", "--verbose", action="store_true", help="log link and phase details")
 
 
@@ -64,6 +77,14 @@ def run(args: argparse.Namespace) -> int:
 
     for warning in signing_warnings(mission):  # what `swarmctl check` warns about the links
         print(f"swarmctl fly: warning: {mission.source}: {warning}", file=sys.stderr)
+    web = None
+    if args.web is not None:
+        from swarmctl.console.server import parse_bind, tls_context
+
+        host, port = parse_bind(args.web)
+        web = WebOptions(host, port, args.web_tile_url, tls_context(args.web_cert, args.web_key))
+    elif args.web_cert or args.web_key or args.web_tile_url:
+        raise UserError("--web-cert, --web-key and --web-tile-url need --web [HOST:]PORT")
     return asyncio.run(
         fly(
             mission,
@@ -71,8 +92,20 @@ def run(args: argparse.Namespace) -> int:
             summary_path=Path(args.summary) if args.summary else None,
             view=not args.no_view,
             stop_action=args.stop_action,
+            web=web,
         )
     )
+
+
+@dataclass(frozen=True)
+class WebOptions:
+    """Where and how ``--web`` serves the console."""
+
+    host: str
+    port: int
+    tile_url: str | None = None
+    ssl_context: Any = None  # ssl.SSLContext, or None for plain HTTP
+    token: str | None = None  # None: a new random one (printed); a test may choose its own
 
 
 def _signing_key(mission: Any) -> bytes | None:
@@ -101,6 +134,7 @@ async def fly(
     summary_path: Path | None = None,
     view: bool = True,
     stop_action: str | None = None,
+    web: WebOptions | None = None,
 ) -> int:
     """Fly ``mission``; returns the exit status (see :mod:`swarmctl.flight.report`)."""
     from swarmctl.flight import Flight
@@ -148,23 +182,44 @@ async def fly(
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(signum, on_signal, signum)
 
+    console: Any = None  # LiveConsole, imported only with --web
+    if web is not None:
+        from swarmctl.console.live import LiveConsole
+
+        console = LiveConsole(mission, flight, host=web.host, port=web.port, tile_url=web.tile_url,
+                              ssl_context=web.ssl_context, token=web.token)
+
     def on_command(cmd: Any) -> None:
         try:
-            if cmd.vehicle_id is None:
+            if cmd.action == "resume":
+                flight.resume(cmd.vehicle_id)
+            elif cmd.vehicle_id is None:
                 flight.request_stop(cmd.action, reason=f"operator command {cmd.action}")
             else:
                 flight.command_vehicle(cmd.vehicle_id, cmd.action)
         except ValueError as err:
             log.warning("operator command %s: %s", cmd.to_dict(), err)
+            if console is not None:
+                console.refused(cmd, str(err), clock.now())
 
     async def snapshots(telemetry: FlightTelemetry) -> None:
-        period = 1.0 / _SNAPSHOT_HZ
+        period = 1.0 / (_SNAPSHOT_HZ if console is None else max(_SNAPSHOT_HZ, _CONSOLE_HZ))
         while True:
             telemetry.update(flight.snapshot())
-            for cmd in telemetry.commands():
+            commands = telemetry.commands()
+            if console is not None:
+                console.update(clock.now())
+                commands += console.commands()
+            for cmd in commands:
                 on_command(cmd)
             await clock.sleep(period)
 
+    if console is not None:
+        for warning in console.warnings:
+            print(f"swarmctl fly: warning: {warning}", file=sys.stderr)
+        url = await console.start()
+        print(f"swarmctl fly: console at {url} (read-only without the token)", file=sys.stderr,
+              flush=True)
     try:
         async with FlightTelemetry(mission, summary_path=summary_path, view=view) as telemetry:
             telemetry.attach(network=net, loop=flight.loop)
@@ -196,6 +251,8 @@ async def fly(
     except LinkError as err:
         raise UserError(str(err)) from None
     finally:
+        if console is not None:
+            await console.close()
         for signum in _SIGNAL_NAMES:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.remove_signal_handler(signum)

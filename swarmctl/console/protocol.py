@@ -1,0 +1,143 @@
+"""The console's messages: ``hello`` (the map's fixed layers), ``snapshot``, ``event``.
+
+Pure functions from the mission and :class:`~swarmctl.state.SwarmSnapshot` to plain
+JSON-ready dicts, as docs/console.md specifies them. Positions are NED metres about the
+mission origin; the page draws ``[north_m, east_m]`` north up.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from swarmctl.mission.schema import COMMAND_ACTIONS, Mission
+from swarmctl.state import SwarmSnapshot, VehicleSnapshot
+
+__all__ = ["AIRBORNE_PHASES", "event_message", "hello_message", "snapshot_message"]
+
+# Vehicles counted for the swarm's current minimum separation: in the air under someone's command.
+AIRBORNE_PHASES = frozenset({"taking_off", "entering", "flocking", "stale", "rejoining", "holding",
+                             "landing", "returning"})
+_MOVING_M_S = 0.2  # below this ground speed a vehicle has no heading (null)
+
+
+def _pairs(points: Any) -> list[list[float]]:
+    arr = np.asarray(points, dtype=float).reshape(-1, 2)
+    return [[round(float(n), 2), round(float(e), 2)] for n, e in arr]
+
+
+def _shape(shape: Any) -> dict[str, Any]:
+    """An obstacle shape as the page draws it: a polygon or a circle (else its outline points)."""
+    if hasattr(shape, "radius") and hasattr(shape, "center"):
+        n, e = (float(x) for x in np.asarray(shape.center, dtype=float)[:2])
+        return {"kind": "circle", "centre_ne_m": [n, e], "radius_m": float(shape.radius)}
+    if hasattr(shape, "vertices"):
+        return {"kind": "polygon", "points_ne_m": _pairs(shape.vertices)}
+    return {"kind": "polygon", "points_ne_m": _pairs(shape.boundary_points(1.0))}
+
+
+def hello_message(mission: Mission, *, token_required: bool = True,
+                  tile_url: str | None = None) -> dict[str, Any]:
+    """The first message of a live console: what does not change during the flight."""
+    fence = mission.geofence
+    geofence = None
+    if fence is not None:
+        geofence = {
+            "polygon_ne_m": None if fence.polygon_ne_m is None else _pairs(fence.polygon_ne_m),
+            "ceiling_m": fence.ceiling_m,
+            "floor_m": fence.floor_m,
+        }
+    return {
+        "type": "hello",
+        "mode": "live",
+        "mission": mission.name,
+        "vehicle_ids": [v.id for v in mission.vehicles],
+        "units": "m",
+        "origin": {"lat_deg": mission.origin.lat_deg, "lon_deg": mission.origin.lon_deg},
+        "obstacles": [_shape(s) for s in mission.obstacles],
+        "obstacle_points_ne_m": [],
+        "geofence": geofence,
+        "waypoints": [{"name": w.name, "north_m": w.north_m, "east_m": w.east_m,
+                       "arrival_radius_m": w.arrival_radius_m} for w in mission.waypoints],
+        "tile_url": tile_url,
+        "commands": {"actions": list(COMMAND_ACTIONS), "token_required": token_required},
+        "replay": None,
+    }
+
+
+def _heading_deg(v: VehicleSnapshot) -> float | None:
+    vn, ve, _ = v.velocity_ned_m_s
+    if math.hypot(vn, ve) < _MOVING_M_S:
+        return None
+    return round(math.degrees(math.atan2(ve, vn)) % 360.0, 1)
+
+
+def _vehicle(v: VehicleSnapshot) -> dict[str, Any]:
+    n, e, d = v.position_ned_m
+    return {
+        "vehicle_id": v.vehicle_id,
+        "system_id": v.system_id,
+        "phase": v.phase,
+        "mode": v.mode,
+        "armed": v.armed,
+        "position_ned_m": [round(n, 3), round(e, 3), round(d, 3)],
+        "velocity_ned_m_s": [round(x, 3) for x in v.velocity_ned_m_s],
+        "speed_m_s": round(v.speed_m_s, 3),
+        "altitude_m": round(-d, 3),
+        "heading_deg": _heading_deg(v),
+        "link_quality": round(v.link_quality, 3),
+        "telemetry_age_s": None if v.telemetry_age_s is None else round(v.telemetry_age_s, 4),
+        "rtt_s": None if v.rtt_s is None else round(v.rtt_s, 4),
+        "heartbeat_age_s": round(v.heartbeat_age_s, 3),
+        "guard_interventions": v.guard_interventions,
+        "neighbour_count": v.neighbour_count,
+        "rejected": v.rejected,
+        "stale": v.stale,
+        "lost": v.lost,
+        "crashed": v.crashed,
+        "arrived": v.arrived,
+    }
+
+
+def min_separation_m(vehicles: Sequence[VehicleSnapshot]) -> float | None:
+    """The closest pair (3-D) among the airborne vehicles now; None with fewer than two."""
+    pts = np.array([v.position_ned_m for v in vehicles if v.phase in AIRBORNE_PHASES], dtype=float)
+    if len(pts) < 2:
+        return None
+    from scipy.spatial.distance import pdist
+
+    return round(float(pdist(pts).min()), 3)
+
+
+def snapshot_message(
+    snap: SwarmSnapshot,
+    *,
+    target_ne_m: Sequence[float] | None = None,
+    sensed_points_ne_m: Any = None,
+) -> dict[str, Any]:
+    """One snapshot as the page reads it; built off the control path (the push task)."""
+    target = None
+    if target_ne_m is not None and all(math.isfinite(float(x)) for x in target_ne_m[:2]):
+        target = [round(float(target_ne_m[0]), 2), round(float(target_ne_m[1]), 2)]
+    sensed = [] if sensed_points_ne_m is None or len(sensed_points_ne_m) == 0 else _pairs(sensed_points_ne_m)
+    return {
+        "type": "snapshot",
+        "time_s": snap.time_s,
+        "elapsed_s": snap.elapsed_s,
+        "compactness_m": round(snap.compactness_m, 3),
+        "min_separation_m": min_separation_m(snap.vehicles),
+        "waypoint_index": snap.waypoint_index,
+        "waypoint_count": snap.waypoint_count,
+        "phase": snap.phase,
+        "bad_packets": snap.bad_packets,
+        "target_ne_m": target,
+        "sensed_points_ne_m": sensed,
+        "vehicles": [_vehicle(v) for v in snap.vehicles],
+    }
+
+
+def event_message(time_s: float, text: str, level: str = "info") -> dict[str, Any]:
+    return {"type": "event", "time_s": round(time_s, 3), "level": level, "text": text}

@@ -1,0 +1,194 @@
+"""The console server over real loopback HTTP and WebSocket: the token, the command path,
+the push (rate, drop-oldest, other origins), the replay mode. No browser, no flight."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Any
+
+import aiohttp
+import pytest
+
+from swarmctl.console.protocol import min_separation_m, snapshot_message
+from swarmctl.console.server import ConsoleServer, parse_bind
+from swarmctl.errors import UserError
+from swarmctl.state import SwarmSnapshot, VehicleSnapshot
+from swarmctl.telemetry.commands import OperatorCommand
+
+IDS = ("px4-1", "px4-2", "px4-3")
+HELLO: dict[str, Any] = {"type": "hello", "mode": "live", "mission": "t", "vehicle_ids": list(IDS)}
+TOKEN = "s3cret-token"
+
+
+def _snapshot(t: float, north_m: float = 0.0) -> SwarmSnapshot:
+    vehicles = tuple(
+        VehicleSnapshot(vid, k + 1, "flocking", "OFFBOARD", True, (north_m + 5.0 * k, 0.0, -10.0),
+                        (1.0, 0.0, 0.0))
+        for k, vid in enumerate(IDS)
+    )
+    return SwarmSnapshot(time_s=t, elapsed_s=t, vehicles=vehicles, compactness_m=6.7, phase="flock")
+
+
+@pytest.fixture
+async def server() -> AsyncIterator[ConsoleServer]:
+    srv = ConsoleServer(HELLO, token=TOKEN, host="127.0.0.1", port=0, rate_hz=10.0)
+    await srv.start()
+    try:
+        yield srv
+    finally:
+        await srv.close()
+
+
+async def _post(url: str, body: Any, token: str | None) -> tuple[int, dict[str, Any]]:
+    headers = {} if token is None else {"Authorization": f"Bearer {token}"}
+    data = body if isinstance(body, bytes) else json.dumps(body).encode()
+    async with aiohttp.ClientSession() as s, s.post(url + "api/command", data=data, headers=headers) as r:
+        return r.status, await r.json()
+
+
+def test_parse_bind() -> None:
+    assert parse_bind("8765") == ("127.0.0.1", 8765)
+    assert parse_bind("0.0.0.0:80") == ("0.0.0.0", 80)
+    assert parse_bind("[::1]:9000") == ("::1", 9000)
+    assert parse_bind("0") == ("127.0.0.1", 0)
+    for bad in ("", "x", "host:", "1:99999", "-1"):
+        with pytest.raises(UserError, match="--web"):
+            parse_bind(bad)
+
+
+async def test_a_command_needs_the_token_and_joins_the_queue_with_its_ack(server: ConsoleServer) -> None:
+    status, body = await _post(server.url, {"action": "land"}, None)
+    assert (status, body["code"]) == (401, "unauthorised")
+    status, body = await _post(server.url, {"action": "land"}, "wrong-token")
+    assert (status, body["code"]) == (401, "unauthorised")
+    assert server.commands.empty()
+
+    status, body = await _post(server.url, {"action": "hold", "vehicle": "px4-2", "id": "r7"}, TOKEN)
+    assert status == 200 and body["ok"]
+    assert body["ack"] == {"action": "hold", "vehicle": "px4-2", "id": "r7", "sender": "web"}
+    assert server.commands.get_nowait() == OperatorCommand("hold", "px4-2", "r7", "web")
+    status, body = await _post(server.url, {"action": "resume", "vehicle": "all"}, TOKEN)
+    assert status == 200 and server.commands.get_nowait() == OperatorCommand("resume", None, None, "web")
+    assert server.stats.commands == 2 and server.stats.refused == 2
+
+
+@pytest.mark.parametrize(("body", "code"), [
+    ({"action": "fly-away"}, "unknown_action"),
+    ({"action": "land", "vehicle": "px4-9"}, "malformed"),
+    ({"action": "land", "extra": 1}, "malformed"),
+    ({"vehicle": "px4-1"}, "malformed"),
+    (b"\xff\xfe", "malformed"),
+    (b"[" * 50 + b"]" * 50, "too_deep"),
+    (json.dumps({"action": "land", "id": "x" * 5000}).encode(), "too_large"),
+])
+async def test_a_bad_command_body_is_refused_with_the_mqtt_code(server: ConsoleServer, body: Any,
+                                                                 code: str) -> None:
+    status, reply = await _post(server.url, body, TOKEN)
+    assert status == 400 and reply["code"] == code and not reply["ok"], reply
+    assert server.commands.empty()
+    assert any(e["level"] == "command" and code in e["text"] for e in server.events)
+
+
+async def test_the_page_gets_hello_then_rate_limited_snapshots_and_events() -> None:
+    srv = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=5.0)
+    await srv.start()
+    try:
+        async with aiohttp.ClientSession() as s, s.ws_connect(srv.url + "ws") as ws:
+            first = json.loads((await ws.receive(timeout=5)).data)
+            assert first == HELLO
+            for _ in range(200):  # the page is registered once the handler sent the hello
+                if srv.stats.pages:
+                    break
+                await asyncio.sleep(0.01)
+            kept = [srv.offer(_snapshot(t / 20.0, north_m=t)) for t in range(20)]  # 20 Hz for 1 s
+            assert sum(kept) == 5  # 5 Hz of snapshot time
+            srv.event(1.0, "px4-1: flocking -> holding", "info")
+            got: list[dict[str, Any]] = []
+            while not any(m["type"] == "event" for m in got) or not any(
+                    m["type"] == "snapshot" for m in got):
+                got.append(json.loads((await ws.receive(timeout=5)).data))
+            snap = next(m for m in got if m["type"] == "snapshot")
+            assert [v["vehicle_id"] for v in snap["vehicles"]] == list(IDS)
+            assert snap["min_separation_m"] == 5.0 and snap["vehicles"][0]["heading_deg"] == 0.0
+            assert snap["vehicles"][0]["altitude_m"] == 10.0
+            # the push task took the newest kept snapshot; older ones were replaced, not queued
+            assert snap["time_s"] >= 0.8 - 1e-9 or srv.stats.replaced > 0
+            event = next(m for m in got if m["type"] == "event")
+            assert event["text"] == "px4-1: flocking -> holding"
+    finally:
+        await srv.close()
+
+
+async def test_a_page_that_does_not_read_costs_only_dropped_snapshots() -> None:
+    srv = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=1000.0)
+    await srv.start()
+    try:
+        async with aiohttp.ClientSession() as s, s.ws_connect(srv.url + "ws") as ws:
+            await ws.receive(timeout=5)
+            for _ in range(200):
+                if srv.stats.pages:
+                    break
+                await asyncio.sleep(0.01)
+            for k in range(300):  # the page never reads; each offer must still return at once
+                srv.offer(_snapshot(k * 0.01))
+                await asyncio.sleep(0)
+            assert srv.stats.accepted == 300
+            assert srv.stats.pushed + srv.stats.replaced >= 299
+            # one page holds at most one snapshot waiting: memory does not grow with the backlog
+            page = next(iter(srv._pages))
+            assert page.snapshot is None or isinstance(page.snapshot, str)
+    finally:
+        await srv.close()
+
+
+async def test_a_page_of_another_origin_is_refused(server: ConsoleServer) -> None:
+    async with aiohttp.ClientSession() as s:
+        with pytest.raises(aiohttp.WSServerHandshakeError) as err:
+            await s.ws_connect(server.url + "ws", headers={"Origin": "http://evil.example"})
+        assert err.value.status == 403
+        host = server.url.split("//", 1)[1].rstrip("/")
+        async with s.ws_connect(server.url + "ws", headers={"Origin": f"http://{host}"}) as ws:
+            assert json.loads((await ws.receive(timeout=5)).data)["type"] == "hello"
+
+
+async def test_state_without_a_page_is_built_on_demand(server: ConsoleServer) -> None:
+    assert server.offer(_snapshot(3.0)) is False  # nobody is looking: nothing pushed
+    async with aiohttp.ClientSession() as s, s.get(server.url + "api/state") as r:
+        body = await r.json()
+    assert body["snapshot"]["time_s"] == 3.0 and body["hello"] == HELLO
+    assert server.stats.pushed == 0
+
+
+async def test_a_replay_console_is_read_only_and_serves_its_frames() -> None:
+    replay = {"time_s": [0.0, 1.0], "position_ne_m": [[[0, 0]], [[1, 0]]]}
+    srv = ConsoleServer({**HELLO, "mode": "replay"}, replay=replay, port=0)
+    await srv.start()
+    try:
+        status, body = await _post(srv.url, {"action": "land"}, TOKEN)
+        assert (status, body["code"]) == (403, "disabled")
+        async with aiohttp.ClientSession() as s, s.get(srv.url + "api/replay") as r:
+            assert await r.json() == replay
+    finally:
+        await srv.close()
+
+
+async def test_a_port_in_use_is_one_line() -> None:
+    srv = ConsoleServer(HELLO, port=0)
+    await srv.start()
+    try:
+        other = ConsoleServer(HELLO, port=srv.port)
+        with pytest.raises(UserError, match=f"--web 127.0.0.1:{srv.port}: cannot listen"):
+            await other.start()
+    finally:
+        await srv.close()
+
+
+def test_min_separation_counts_airborne_vehicles_only() -> None:
+    snap = _snapshot(0.0)
+    assert min_separation_m(snap.vehicles) == 5.0
+    landed = (snap.vehicles[0], *(v.__class__(**{**v.__dict__, "phase": "landed"}) for v in snap.vehicles[1:]))
+    assert min_separation_m(landed) is None
+    msg = snapshot_message(snap, target_ne_m=[float("nan"), 1.0])
+    assert msg["target_ne_m"] is None and msg["vehicles"][0]["position_ned_m"] == [0.0, 0.0, -10.0]
