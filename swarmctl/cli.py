@@ -29,6 +29,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "run fast-time flocking episodes (no network) and summarise them",
     ),
     "plot": ("swarmctl.commands.plot", "turn experiment results or a flight log into PNG figures"),
+    "replay": ("swarmctl.commands.replay", "open the web console on a recorded flight or trace"),
     "demo": ("swarmctl.commands.demo", "print a few steps of the flocking law on a small swarm"),
 }
 

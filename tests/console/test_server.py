@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 from collections.abc import AsyncIterator
+from dataclasses import replace
 from typing import Any
 
 import aiohttp
@@ -188,7 +189,7 @@ async def test_a_port_in_use_is_one_line() -> None:
 def test_min_separation_counts_airborne_vehicles_only() -> None:
     snap = _snapshot(0.0)
     assert min_separation_m(snap.vehicles) == 5.0
-    landed = (snap.vehicles[0], *(v.__class__(**{**v.__dict__, "phase": "landed"}) for v in snap.vehicles[1:]))
+    landed = (snap.vehicles[0], *(replace(v, phase="landed") for v in snap.vehicles[1:]))
     assert min_separation_m(landed) is None
     msg = snapshot_message(snap, target_ne_m=[float("nan"), 1.0])
     assert msg["target_ne_m"] is None and msg["vehicles"][0]["position_ned_m"] == [0.0, 0.0, -10.0]
