@@ -20,6 +20,12 @@ that can matter. A cKDTree over every episode's points (episodes kept apart on a
 third axis) is queried with a margin; the candidate set is refreshed once any drone
 has moved more than the margin since, so it is exact, not an approximation.
 
+In a 3-D world (``world.dimensions: 3``) positions are (B, N, 3): the law sees the
+obstacle columns' outline points in layers up to their tops, crashes with obstacles
+are tested against the columns (``swarmctl.sim.world.column_collisions``), and the
+drone-drone checks, separations and arrivals are 3-D. In 2-D every step is the code
+it was before.
+
 With a ``link``, ``sensing`` or ``guard`` section on (``spec.degraded``), the law sees
 what the ground controller would (``swarmctl.experiment.sensing``): every drone's
 delayed, lossy, noisy samples; its commands pass the separation guard
@@ -48,7 +54,15 @@ from swarmctl.experiment.spec import ExperimentSpec
 from swarmctl.flocking import RULES, FlockOutput, Scheme, compute, get_law
 from swarmctl.guard import GuardParams, GuardState, guard, lost_run_s
 from swarmctl.sim.dynamics import DynamicsBackend, KinematicState, MulticopterDynamics, make_dynamics
-from swarmctl.sim.world import DENSE_MAX_DRONES, ObstacleField, WorldEdges, arrivals, drone_collisions
+from swarmctl.sim.world import (
+    DENSE_MAX_DRONES,
+    ObstacleField,
+    WorldEdges,
+    arrivals,
+    column_collisions,
+    column_points,
+    drone_collisions,
+)
 from swarmctl.trace import Trace
 
 __all__ = ["run_episodes"]
@@ -68,20 +82,21 @@ class _Candidates:
     """Obstacle points near each live episode's drones, refreshed when drones move far."""
 
     def __init__(self, points: FloatArray, radius: float, margin: float) -> None:
-        # points: (B, K, 2) with _FAR padding
+        # points: (B, K, D) with _FAR padding; D = 2, or 3 in a 3-D world (distances in 3-D)
         self.all_points = points
-        b, k, _ = points.shape
+        b, k, dims = points.shape
+        self.dims = dims
         valid = points[..., 0] < _FAR / 2
         self.owner_flat = np.flatnonzero(valid.reshape(-1))  # global flat index of each tree row
-        flat = points.reshape(-1, 2)[self.owner_flat]
+        flat = points.reshape(-1, dims)[self.owner_flat]
         z = (self.owner_flat // max(k, 1)).astype(np.float64) * _EPISODE_GAP
         self.tree = cKDTree(np.column_stack([flat, z])) if flat.size else None
         self.k = k
         self.b = b
         self.radius = radius + margin
         self.margin = margin
-        self.points = np.zeros((0, 0, 2))
-        self.reference = np.zeros((0, 0, 2))
+        self.points = np.zeros((0, 0, dims))
+        self.reference = np.zeros((0, 0, dims))
 
     def refresh(self, episodes: NDArray[np.intp], position: FloatArray, active: BoolArray) -> None:
         live = episodes.size
@@ -89,7 +104,7 @@ class _Candidates:
         if self.tree is not None and active.any():
             rows, cols = np.nonzero(active)
             q = np.column_stack(
-                [position[rows, cols, :2], episodes[rows].astype(np.float64) * _EPISODE_GAP]
+                [position[rows, cols, : self.dims], episodes[rows].astype(np.float64) * _EPISODE_GAP]
             )
             hits = self.tree.query_ball_point(q, self.radius, return_sorted=False)
             if len(hits):
@@ -103,8 +118,8 @@ class _Candidates:
         pts = np.take_along_axis(self.all_points[episodes], order[..., None], axis=1)
         keep = np.take_along_axis(sub, order, axis=1)
         pts[~keep] = _FAR
-        self.points = pts.reshape(live, kc, 2)
-        self.reference = position[..., :2].copy()
+        self.points = pts.reshape(live, kc, self.dims)
+        self.reference = position[..., : self.dims].copy()
 
     def stale(self, position: FloatArray, velocity: FloatArray, active: BoolArray, dt: float) -> bool:
         """True once a drone may be evaluated more than ``margin`` from where it was at the
@@ -112,8 +127,8 @@ class _Candidates:
         the move-first order, for) its next evaluation, with a factor 2 of slack."""
         if not active.any():
             return False
-        moved = np.linalg.norm(position[..., :2] - self.reference, axis=-1)[active]
-        speed = np.linalg.norm(velocity[..., :2], axis=-1)[active]
+        moved = np.linalg.norm(position[..., : self.dims] - self.reference, axis=-1)[active]
+        speed = np.linalg.norm(velocity[..., : self.dims], axis=-1)[active]
         return bool(moved.max() + 2.0 * speed.max() * dt > self.margin)
 
     def keep(self, rows: NDArray[np.intp]) -> None:
@@ -153,7 +168,7 @@ class _TraceRecorder:
             self.weights[r].append(weights[r].copy())
             self.vectors[r].append(vectors[r].copy())
 
-    def trace(self, target: tuple[float, float]) -> Trace:
+    def trace(self, target: tuple[float, ...]) -> Trace:
         t = len(self.time_s)
         return Trace(
             time_s=np.array(self.time_s, dtype=np.float64),
@@ -193,27 +208,33 @@ def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return i, j
 
 
-def min_separation(positions: FloatArray, active: BoolArray) -> FloatArray:
+def min_separation(positions: FloatArray, active: BoolArray, dims: int = 2) -> FloatArray:
     """(B, N, D), (B, N) -> (B,): the smallest distance (x, y) between two active drones; inf if < 2.
 
-    Above ``DENSE_MAX_DRONES`` vehicles from each drone's nearest neighbour in a k-d tree
-    (the pairs within rounding of the least distance recomputed as the dense path does).
+    With ``dims=3`` the 3-D distance (x, y, z). Above ``DENSE_MAX_DRONES`` vehicles from
+    each drone's nearest neighbour in a k-d tree (the pairs within rounding of the least
+    distance recomputed as the dense path does).
     """
     if positions.shape[-2] > DENSE_MAX_DRONES:
-        return _min_separation_near(positions, active)
+        return _min_separation_near(positions, active, dims)
     i, j = _pairs(positions.shape[-2])
     x, y = positions[..., 0], positions[..., 1]
     dx = x[..., i] - x[..., j]
     dy = y[..., i] - y[..., j]
-    d2 = np.where(active[..., i] & active[..., j], dx * dx + dy * dy, np.inf)
+    sq = dx * dx + dy * dy
+    if dims == 3:
+        z = positions[..., 2]
+        dz = z[..., i] - z[..., j]
+        sq = sq + dz * dz
+    d2 = np.where(active[..., i] & active[..., j], sq, np.inf)
     out: FloatArray = np.sqrt(d2.min(axis=-1, initial=np.inf))
     return out
 
 
-def _min_separation_near(positions: FloatArray, active: BoolArray) -> FloatArray:
+def _min_separation_near(positions: FloatArray, active: BoolArray, dims: int = 2) -> FloatArray:
     out = np.full(positions.shape[0], np.inf)
     for row in range(positions.shape[0]):
-        xy = positions[row, :, :2]
+        xy = positions[row, :, :dims]
         live = np.flatnonzero(active[row] & np.isfinite(xy).all(axis=-1))
         if live.size < 2:
             continue
@@ -223,7 +244,11 @@ def _min_separation_near(positions: FloatArray, active: BoolArray) -> FloatArray
         cand = np.flatnonzero(dist[:, 1] <= least * (1.0 + 1e-9) + 1e-300)
         dx = pts[cand, 0] - pts[near[cand, 1], 0]
         dy = pts[cand, 1] - pts[near[cand, 1], 1]
-        out[row] = math.sqrt(float((dx * dx + dy * dy).min()))
+        sq = dx * dx + dy * dy
+        if dims == 3:
+            dz = pts[cand, 2] - pts[near[cand, 1], 2]
+            sq = sq + dz * dz
+        out[row] = math.sqrt(float(sq.min()))
     return out
 
 
@@ -462,7 +487,9 @@ def _guard_points(field: ObstacleField, separation: float) -> tuple[FloatArray, 
     return np.concatenate(pts), math.sqrt(separation**2 + (s / 2.0) ** 2) + sag
 
 
-def _metric_settings(spec: ExperimentSpec, obstacles: Literal["none", "points", "shapes"]) -> MetricSettings:
+def _metric_settings(
+    spec: ExperimentSpec, obstacles: Literal["none", "points", "shapes", "columns"]
+) -> MetricSettings:
     proc = spec.procedure
     return MetricSettings(
         collision_distance=proc.collision_distance,
@@ -474,6 +501,7 @@ def _metric_settings(spec: ExperimentSpec, obstacles: Literal["none", "points", 
         arrival_radius=spec.arrival_radius,
         wrap=spec.world_size if spec.edges == "wrap" else None,
         obstacles=obstacles,
+        dimensions=spec.dimensions,
     )
 
 
@@ -497,9 +525,12 @@ def run_episodes(
     params = spec.flocking
     dt = spec.dynamics.dt
     backend, law_after_move = _backend(spec, scheme)
-    edges = WorldEdges(spec.edges, spec.world_size)
+    dims = spec.dimensions
+    edges = WorldEdges(spec.edges, spec.world_size, spec.ceiling if dims == 3 else None)
     target = np.asarray(spec.target, dtype=np.float64)
     wind = np.asarray(spec.dynamics.wind, dtype=np.float64)
+    if dims == 3:
+        wind = np.append(wind, 0.0)  # a horizontal wind
     wind_arg = wind if np.any(wind != 0.0) else None
     rejects_wind = wind_arg is not None and spec.dynamics.wind_rejection_s > 0.0
     cap = proc.frame_cap(scheme)
@@ -515,12 +546,21 @@ def run_episodes(
     k_max = max(f.points.shape[0] for f in fields)
     has_obstacles = k_max > 0
     points_mode = all(f.collide_with == "points" for f in fields)
-    stacked = ObstacleField.stack(fields) if has_obstacles and not points_mode else None
+    # 3-D: the crash checks are against the columns over every field (points or shapes).
+    stacked = ObstacleField.stack(fields) if has_obstacles and (dims == 3 or not points_mode) else None
     cands: _Candidates | None = None
     if has_obstacles:
-        pts = np.full((b, k_max, 2), _FAR)
-        for i, f in enumerate(fields):
-            pts[i, : f.points.shape[0]] = f.points
+        if dims == 3:
+            # The law sees each column's outline in layers up to its top (or the ceiling).
+            top = spec.layout.height if spec.layout.height is not None else spec.ceiling
+            layered = [column_points(f.points, top, spec.layout.layer_spacing) for f in fields]
+            pts = np.full((b, max(p.shape[0] for p in layered), 3), _FAR)
+            for i, lp in enumerate(layered):
+                pts[i, : lp.shape[0]] = lp
+        else:
+            pts = np.full((b, k_max, 2), _FAR)
+            for i, f in enumerate(fields):
+                pts[i, : f.points.shape[0]] = f.points
         reach = max(params.avoidance_range, cd)
         if spec.flocking_law is not None:  # a plug-in law (flocking.law) may look farther
             reach = max(reach, get_law(spec.flocking_law).obstacle_range(params))
@@ -562,10 +602,10 @@ def run_episodes(
     capped = np.zeros(b, dtype=bool)
     closest = np.full(b, np.inf)
     interventions = np.zeros(b, dtype=np.int64)
-    metrics = FrameMetrics(
-        _metric_settings(spec, "none" if not has_obstacles else "points" if stacked is None else "shapes"),
-        position,
+    obstacle_mode: Literal["none", "points", "shapes", "columns"] = (
+        "none" if not has_obstacles else "columns" if dims == 3 else "points" if stacked is None else "shapes"
     )
+    metrics = FrameMetrics(_metric_settings(spec, obstacle_mode), position)
     results: dict[int, EpisodeResult] = {}
     updates = 0
     frame = 0
@@ -674,17 +714,20 @@ def run_episodes(
                 d2 = np.einsum("bnkd,bnkd->bnk", diff, diff).min(axis=-1)
                 hit_obs = (d2 < cd * cd) & active
                 obstacle_d2 = d2
+            elif dims == 3:
+                columns = stacked.take(live)
+                hit_obs = column_collisions(columns, state.position, cd, spec.layout.height) & active
             else:
                 hit_obs = stacked.take(live).collides(state.position, cd) & active
         hit_drone = np.zeros_like(active)
         if frame >= proc.drone_collisions_from_frame:
-            hit_drone = drone_collisions(state.position, active, cd) & ~hit_obs
-            closest[live] = np.minimum(closest[live], min_separation(state.position, active))
+            hit_drone = drone_collisions(state.position, active, cd, dims) & ~hit_obs
+            closest[live] = np.minimum(closest[live], min_separation(state.position, active, dims))
         crashed_obs[live] += hit_obs.sum(axis=1)
         crashed_drone[live] += hit_drone.sum(axis=1)
         checked = active
         active = active & ~hit_obs & ~hit_drone
-        got_there = arrivals(state.position, active, target, spec.arrival_radius)
+        got_there = arrivals(state.position, active, target, spec.arrival_radius, dims)
         arrived[live] += got_there.sum(axis=1)
         active = active & ~got_there
 

@@ -192,7 +192,9 @@ class MetricSettings:
     misses, swept checks) start at the frame the drone-drone crash checks start;
     ``wrap``: the world size when positions wrap (a step across the edge is taken the
     short way round); ``obstacles``: how crashes with obstacles are checked (the swept
-    obstacle check is made against obstacle points only).
+    obstacle check is made against obstacle points only; ``columns``, the 3-D worlds'
+    obstacles, is not swept). ``dimensions``: 3 = the pair metrics, the path's goal
+    distance and the target are in (x, y, z); 2 = in (x, y), whatever the positions carry.
     """
 
     collision_distance: float
@@ -200,10 +202,11 @@ class MetricSettings:
     perception_radius: float
     frame_time: float
     checks_from_frame: int
-    target: tuple[float, float]
+    target: tuple[float, ...]
     arrival_radius: float
     wrap: tuple[float, float] | None = None
-    obstacles: Literal["none", "points", "shapes"] = "none"  # swept obstacle checks: points only
+    obstacles: Literal["none", "points", "shapes", "columns"] = "none"  # swept obstacle checks: points only
+    dimensions: int = 2
 
 
 class FrameMetrics:
@@ -212,9 +215,10 @@ class FrameMetrics:
     Call :meth:`frame` once per frame after the crash checks and arrivals, with the
     original-batch rows still running (``live``), and :meth:`keep` when rows leave;
     :meth:`fields` gives a finished row's :class:`EpisodeResult` fields. Pair metrics use
-    (x, y), as the crash checks do. The swept check looks at the pairs whose frame
-    distance is within the episode's running swept minimum (or the collision distance,
-    if larger) plus twice the longest step of the frame: no other pair can come closer,
+    (x, y), as the crash checks do ((x, y, z) with ``settings.dimensions`` 3). The swept
+    check looks at the pairs whose frame distance is within the episode's running swept
+    minimum (or the collision distance, if larger) plus twice the longest step of the
+    frame: no other pair can come closer,
     so the figures are exact, and only a few pairs are checked per frame.
     """
 
@@ -231,8 +235,9 @@ class FrameMetrics:
         empty = np.zeros(0, dtype=np.intp)
         self.i, self.j = (empty, empty) if self.sparse else np.triu_indices(n, 1)
         self.prev = pos  # live-row order
-        target = np.asarray(settings.target, dtype=np.float64)[:2]
-        to_goal = np.linalg.norm(pos[..., :2] - target, axis=-1) - settings.arrival_radius
+        self.dims = 3 if settings.dimensions == 3 else 2
+        target = np.asarray(settings.target, dtype=np.float64)[: self.dims]
+        to_goal = np.linalg.norm(pos[..., : self.dims] - target, axis=-1) - settings.arrival_radius
         self.goal_distance = np.maximum(to_goal, 0.0)  # straight line from the start to the goal disc
         self.path = np.zeros((b, n))
         self.arrival_frame = np.zeros((b, n), dtype=np.int64)  # 0 = has not arrived
@@ -355,13 +360,18 @@ class FrameMetrics:
         dx = x[:, i] - x[:, j]
         dy = y[:, i] - y[:, j]
         d2 = dx * dx + dy * dy
+        dz: FloatArray | None = None
+        if self.dims == 3:
+            z = position[..., 2]
+            dz = z[:, i] - z[:, j]
+            d2 = d2 + dz * dz
         if checking and i.size:
             pair = checked[:, i] & checked[:, j]
             near = pair & (d2 >= s.collision_distance**2) & (d2 < s.near_miss_distance**2)
             self.near_frames[live] += near.sum(axis=1)
             self.near_events[live] += (near & ~self.near_prev).sum(axis=1)
             self.near_prev = near
-            self._swept(live, step, moved, pair, dx, dy, d2)
+            self._swept(live, step, moved, pair, dx, dy, d2, dz)
         return largest_component(d2 < s.perception_radius**2, flying, i, j)
 
     def _pairs_sparse(
@@ -384,7 +394,7 @@ class FrameMetrics:
             if checking:
                 self.near_keys = np.zeros(0, dtype=np.int64)
             return np.zeros(count, dtype=np.int64)
-        pts = np.column_stack([position[r, c, 0], position[r, c, 1], r * _ROW_GAP])
+        pts = np.column_stack([position[r, c, k] for k in range(self.dims)] + [r * _ROW_GAP])
         tree = cKDTree(pts)
         radius = s.perception_radius
         reach = np.zeros(count)
@@ -402,6 +412,10 @@ class FrameMetrics:
         dx = position[pr, pi, 0] - position[pr, pj, 0]
         dy = position[pr, pi, 1] - position[pr, pj, 1]
         d2 = dx * dx + dy * dy
+        dz = np.zeros(0)
+        if self.dims == 3:
+            dz = position[pr, pi, 2] - position[pr, pj, 2]
+            d2 = d2 + dz * dz
         if checking:
             near = (d2 >= s.collision_distance**2) & (d2 < s.near_miss_distance**2)
             keys = ((pr[near] * n + pi[near]) * n + pj[near]).astype(np.int64)
@@ -420,9 +434,19 @@ class FrameMetrics:
                 rx = dx[cand] - ex
                 ry = dy[cand] - ey
                 ee = ex * ex + ey * ey
-                t = np.clip(-(rx * ex + ry * ey) / np.maximum(ee, 1e-300), 0.0, 1.0)
+                re = rx * ex + ry * ey
+                if self.dims == 3:
+                    ez = step[qr, qi, 2] - step[qr, qj, 2]
+                    rz = dz[cand] - ez
+                    ee = ee + ez * ez
+                    re = re + rz * ez
+                t = np.clip(-re / np.maximum(ee, 1e-300), 0.0, 1.0)
                 cx, cy = rx + t * ex, ry + t * ey
-                dist = np.sqrt(cx * cx + cy * cy)
+                c2 = cx * cx + cy * cy
+                if self.dims == 3:
+                    cz = rz + t * ez
+                    c2 = c2 + cz * cz
+                dist = np.sqrt(c2)
                 np.minimum.at(best, qr, dist)
                 self.swept_hits[live] += np.bincount(qr[dist < s.collision_distance], minlength=count)
             self.swept_min[live] = np.minimum(self.swept_min[live], best)
@@ -438,6 +462,7 @@ class FrameMetrics:
         dx: FloatArray,
         dy: FloatArray,
         d2: FloatArray,
+        dz: FloatArray | None = None,
     ) -> None:
         """Each drone moves on the segment that ends where it is at the frame (a step
         across a wrapping edge starts just outside it), so the end is the frame's sample."""
@@ -456,9 +481,19 @@ class FrameMetrics:
             rx = dx[rows, p] - ex
             ry = dy[rows, p] - ey
             ee = ex * ex + ey * ey
-            t = np.clip(-(rx * ex + ry * ey) / np.maximum(ee, 1e-300), 0.0, 1.0)  # ee = 0: t = 0
+            re = rx * ex + ry * ey
+            if dz is not None:  # 3-D
+                ez = step[rows, pi, 2] - step[rows, pj, 2]
+                rz = dz[rows, p] - ez
+                ee = ee + ez * ez
+                re = re + rz * ez
+            t = np.clip(-re / np.maximum(ee, 1e-300), 0.0, 1.0)  # ee = 0: t = 0
             cx, cy = rx + t * ex, ry + t * ey
-            dist = np.sqrt(cx * cx + cy * cy)
+            c2 = cx * cx + cy * cy
+            if dz is not None:
+                cz = rz + t * ez
+                c2 = c2 + cz * cz
+            dist = np.sqrt(c2)
             # rows come sorted out of nonzero: reduce each row's run of candidates
             first = np.ones(rows.size, dtype=bool)
             np.not_equal(rows[1:], rows[:-1], out=first[1:])
@@ -495,7 +530,7 @@ class FrameMetrics:
             "swept_min_separation": float(self.swept_min[row]),
             "swept_collisions": int(self.swept_hits[row]),
             "swept_obstacle_collisions": None
-            if self.settings.obstacles == "shapes"
+            if self.settings.obstacles in ("shapes", "columns")
             else int(self.obstacle_hits[row]),
             "polarisation": float(self.order_sum[row] / mf) if mf else math.nan,
             "connectivity": float(self.connected_sum[row] / mf) if mf else math.nan,

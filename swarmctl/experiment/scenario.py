@@ -65,21 +65,27 @@ def spaced_starts(
     region: tuple[float, float, float, float],
     spacing: float,
     episode: int | None = None,
+    altitude: tuple[float, float] | None = None,
 ) -> NDArray[np.float64]:
     """``count`` starts in the box, every two at least ``spacing`` apart; (count, 2).
 
     Rejection sampling (dart throwing): drone after drone, candidates uniform in the
     box, the first one at least ``spacing`` from every start placed so far is kept.
+    With ``altitude`` (min_z, max_z) the box is 3-D and the starts (count, 3) (each
+    block of candidates draws x, then y, then z).
     Deterministic in ``rng``. MissionError naming ``swarm.start_min_spacing_m`` if a
     drone finds no place in ``START_DRAWS_PER_DRONE`` candidates.
     """
     x0, y0, x1, y1 = region
-    out = np.empty((count, 2))
+    out = np.empty((count, 2 if altitude is None else 3))
     placed = 0
     s2 = spacing * spacing
     while placed < count:
         for _ in range(0, START_DRAWS_PER_DRONE, _BLOCK):
-            cand = np.column_stack([rng.uniform(x0, x1, size=_BLOCK), rng.uniform(y0, y1, size=_BLOCK)])
+            axes = [rng.uniform(x0, x1, size=_BLOCK), rng.uniform(y0, y1, size=_BLOCK)]
+            if altitude is not None:
+                axes.append(rng.uniform(altitude[0], altitude[1], size=_BLOCK))
+            cand = np.column_stack(axes)
             d = cand[:, None, :] - out[None, :placed, :]
             ok = np.flatnonzero(np.einsum("kjd,kjd->kj", d, d).min(axis=1, initial=np.inf) >= s2)
             if ok.size:
@@ -97,14 +103,22 @@ def spaced_starts(
 
 
 def episode_setup(spec: ExperimentSpec, episode: int) -> tuple[NDArray[np.float64], ObstacleField]:
-    """(starts (N, 2), obstacle field) of episode ``episode`` of ``spec``.
+    """(starts (N, 2), or (N, 3) in 3-D, obstacle field) of episode ``episode`` of ``spec``.
 
     With ``start_min_spacing`` > 0 the starts are drawn by :func:`spaced_starts` from
-    the same generator (uniform starts, bit for bit as before, without it).
+    the same generator (uniform starts, bit for bit as before, without it). In 3-D the
+    uniform starts draw their altitudes (uniform in ``start_altitude``) after x and y;
+    the field is the 2-D footprints of the columns (the layout draws as in 2-D).
     """
     start_rng, layout_rng = episode_rngs(spec.seed, episode)
+    altitude = spec.start_altitude if spec.dimensions == 3 else None
     if spec.start_min_spacing > 0.0:
-        starts = spaced_starts(start_rng, spec.drones, spec.start_region, spec.start_min_spacing, episode)
+        starts = spaced_starts(
+            start_rng, spec.drones, spec.start_region, spec.start_min_spacing, episode, altitude
+        )
     else:
         starts = random_starts(start_rng, spec.drones, spec.start_region)
+        if altitude is not None:
+            z = start_rng.uniform(altitude[0], altitude[1], size=spec.drones)
+            starts = np.column_stack([starts, z])
     return starts, make_layout(spec.layout, layout_rng)

@@ -103,6 +103,18 @@ class LayoutSpec:
     spacing: float = 5.0
     collide_with: Literal["shapes", "points"] = "shapes"
     scale: float = 1.0  # paper generator: world length per paper unit (e.g. 0.25 m)
+    # 3-D worlds (world.dimensions: 3): every shape is a vertical column from the ground
+    # to ``height`` (None = to the ceiling); its avoidance points are its outline points
+    # repeated in layers every ``vertical_spacing`` (None = spacing x scale) up to its top.
+    height: float | None = None
+    vertical_spacing: float | None = None
+
+    @property
+    def layer_spacing(self) -> float:
+        """The vertical spacing of the avoidance points' layers in a 3-D world."""
+        if self.vertical_spacing is not None:
+            return self.vertical_spacing
+        return self.spacing * self.scale if self.generator == "paper" else self.spacing
 
 
 @dataclass(frozen=True)
@@ -214,12 +226,17 @@ class ExperimentSpec:
     units: Literal["unit", "m"] = "unit"
     world_size: tuple[float, float] = (1200.0, 700.0)
     edges: Literal["wrap", "walls", "open"] = "wrap"
-    target: tuple[float, float] = (1150.0, 650.0)
+    target: tuple[float, ...] = (1150.0, 650.0)  # (x, y), or (x, y, z) in 3-D
     arrival_radius: float = 50.0
     layout: LayoutSpec = field(default_factory=LayoutSpec)
     drones: int = 10
     start_region: tuple[float, float, float, float] = (30.0, 30.0, 200.0, 116.7)
     start_min_spacing: float = 0.0  # least distance between two starts (0 = uniform starts)
+    # 3-D (world.dimensions: 3): the world's ceiling (world.size[2]; z from 0 to it) and the
+    # starts' altitude range (swarm.start_altitude). Unused in 2-D.
+    dimensions: Literal[2, 3] = 2
+    ceiling: float = 0.0
+    start_altitude: tuple[float, float] = (0.0, 0.0)
     flocking_preset: Literal["paper", "authors_code"] = "paper"
     flocking: FlockParams = field(default_factory=FlockParams.paper)
     # flocking.law (swarmctl.flocking.laws): a registered name or module:function; None = the cell's scheme
@@ -285,10 +302,60 @@ def _pair(
     return vals[0], vals[1]
 
 
-def _layout(sec: Section | None) -> LayoutSpec:
+def _world_3d(sec: Section) -> tuple[tuple[float, float], float, tuple[float, float, float]]:
+    """``world.size`` [width, depth, ceiling] and ``world.target`` [x, y, z] of a 3-D world."""
+    if not sec.has("size"):
+        sec.fail("size", "a 3-D world needs its size with a ceiling: [width, height, ceiling]")
+    if not sec.has("target"):
+        sec.fail("target", "a 3-D world needs a target with an altitude: [x, y, z]")
+    vals = []
+    for key, what in (("size", "[width, height, ceiling]"), ("target", "[x, y, z]")):
+        seq = check_sequence(sec.raw(key), sec.field(key), sec.source)
+        if len(seq) != 3:
+            sec.fail(key, f"a 3-D world expects {what}, got {len(seq)} numbers")
+        vals.append([
+            check_number(v, f"{sec.field(key)}[{i}]", sec.source,
+                         minimum=0.0 if key == "size" else -MAX_LENGTH, maximum=MAX_LENGTH,
+                         exclusive_minimum=key == "size")
+            for i, v in enumerate(seq)
+        ])
+    (w, h, ceiling), (x, y, z) = vals
+    if not 0.0 <= z <= ceiling:
+        sec.fail("target", f"the target's altitude {z:g} is not between the ground and the ceiling "
+                           f"{ceiling:g}")
+    return (w, h), ceiling, (x, y, z)
+
+
+def _altitude(sec: Section, key: str, default: tuple[float, float], ceiling: float) -> tuple[float, float]:
+    """[min_z, max_z] within [0, ceiling] (equal ends: every start at one altitude)."""
+    if not sec.has(key):
+        return default
+    seq = check_sequence(sec.raw(key), sec.field(key), sec.source)
+    if len(seq) != 2:
+        sec.fail(key, f"expected [min_z, max_z], got {len(seq)} numbers")
+    lo, hi = (
+        check_number(v, f"{sec.field(key)}[{i}]", sec.source, minimum=0.0, maximum=ceiling)
+        for i, v in enumerate(seq)
+    )
+    if hi < lo:
+        sec.fail(key, "max_z must not be below min_z")
+    return lo, hi
+
+
+def _layout(sec: Section | None, dims: int = 2) -> LayoutSpec:
     d = LayoutSpec()
     if sec is None:
         return d
+    height = vertical = None
+    if dims == 3:
+        height = sec.optional_number("height", minimum=0.0, exclusive_minimum=True, maximum=MAX_LENGTH)
+        vertical = sec.optional_number(
+            "vertical_spacing", minimum=0.0, exclusive_minimum=True, maximum=MAX_LENGTH
+        )
+    else:
+        for key in ("height", "vertical_spacing"):
+            if sec.has(key):
+                sec.fail(key, "only a 3-D world (world.dimensions: 3) has column heights")
     gen = sec.choice("generator", ("none", "paper", "random", "fixed"), d.generator)
     count = sec.integer("count", d.count, minimum=0, maximum=100_000)
     walls = sec.boolean("walls", d.walls)
@@ -315,7 +382,8 @@ def _layout(sec: Section | None) -> LayoutSpec:
     if gen == "fixed" and not shapes:
         sec.fail("shapes", "a fixed layout needs a list of shapes")
     sec.finish()
-    return LayoutSpec(gen, count, walls, region, shape, shapes, spacing, collide, scale)  # type: ignore[arg-type]
+    return LayoutSpec(gen, count, walls, region, shape, shapes, spacing, collide, scale,  # type: ignore[arg-type]
+                      height, vertical)
 
 
 def place_shape(shape: Mapping[str, Any], x: float, y: float, field_name: str, source: str | None) -> Any:
@@ -498,7 +566,11 @@ _HEX_DENSITY = math.pi / math.sqrt(12.0)
 
 
 def _check_spacing(
-    sec: Section, drones: int, region: tuple[float, float, float, float], spacing: float
+    sec: Section,
+    drones: int,
+    region: tuple[float, float, float, float],
+    spacing: float,
+    altitude: tuple[float, float] | None = None,
 ) -> None:
     """Reject a start spacing no layout can meet: discs of radius spacing/2 around the
     starts are disjoint and lie in the region grown by spacing/2, so their area is at
@@ -508,11 +580,19 @@ def _check_spacing(
         return
     w, h = region[2] - region[0], region[3] - region[1]
     fits = _HEX_DENSITY * (w + spacing) * (h + spacing) / (math.pi * spacing**2 / 4.0)
+    size = f"{w:g} x {h:g}"
+    if altitude is not None:
+        # 3-D: balls of radius spacing/2 at most at the densest sphere packing, pi / sqrt(18).
+        dz = altitude[1] - altitude[0]
+        fits = (math.pi / math.sqrt(18.0)) * (w + spacing) * (h + spacing) * (dz + spacing) / (
+            math.pi * spacing**3 / 6.0
+        )
+        size += f" x {dz:g}"
     if drones > fits:
         sec.fail(
             "start_min_spacing_m",
             f"{drones} drones cannot start {spacing:g} apart in the start region "
-            f"{w:g} x {h:g} (at most about {math.floor(fits)} fit); lower it or enlarge swarm.start_region",
+            f"{size} (at most about {math.floor(fits)} fit); lower it or enlarge swarm.start_region",
         )
 
 
@@ -529,7 +609,8 @@ def _scale_world(spec: ExperimentSpec, reference: int, source: str | None) -> Ex
     (the area by drones / reference): the world's size, the target and its arrival
     radius, the start region, the obstacle region of a ``paper`` or ``random`` layout;
     their obstacle count scales with the area (rounded) and the frame caps with ``k``
-    (the flight is ``k`` times as long). Obstacles keep their size; perception,
+    (the flight is ``k`` times as long). In 3-D only the horizontal lengths scale (the
+    ceiling, altitudes and column heights stay). Obstacles keep their size; perception,
     separation and collision distances (the drones' own scale) do not change. Walls
     and fixed layouts have no such scaling: MissionError.
     """
@@ -550,7 +631,7 @@ def _scale_world(spec: ExperimentSpec, reference: int, source: str | None) -> Ex
     return replace(
         spec,
         world_size=(spec.world_size[0] * k, spec.world_size[1] * k),
-        target=(spec.target[0] * k, spec.target[1] * k),
+        target=(spec.target[0] * k, spec.target[1] * k, *spec.target[2:]),  # 3-D: altitudes stay
         arrival_radius=spec.arrival_radius * k,
         start_region=_scaled(spec.start_region, k),
         layout=layout,
@@ -589,25 +670,35 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
     units = top.choice("units", ("unit", "m"), d.units)
     world = top.section("world")
     size, edges, target, arrival, layout = d.world_size, d.edges, d.target, d.arrival_radius, d.layout
+    dims, ceiling = 2, d.ceiling
     if world is not None:
-        size = _pair(world, "size", size, positive=True)
+        dims = world.integer("dimensions", 2, minimum=2, maximum=3)
+        if dims == 3:
+            size, ceiling, target = _world_3d(world)
+        else:
+            size = _pair(world, "size", size, positive=True)
+            target = _pair(world, "target", (d.target[0], d.target[1]))
         edges = world.choice("edges", ("wrap", "walls", "open"), edges)  # type: ignore[assignment]
-        target = _pair(world, "target", target)
         arrival = world.number("arrival_radius", arrival, minimum=0.0, maximum=MAX_LENGTH)
-        layout = _layout(world.section("obstacles"))
+        layout = _layout(world.section("obstacles"), dims)
         world.finish()
     swarm = top.section("swarm")
     drones, region, spacing = d.drones, d.start_region, d.start_min_spacing
+    altitude = (target[2], target[2]) if dims == 3 else d.start_altitude
     density, reference = "as_given", d.drones
     if swarm is not None:
         drones = swarm.integer("drones", drones, minimum=1, maximum=MAX_DRONES)
         region = _box(swarm, "start_region", region)
+        if dims == 3:
+            altitude = _altitude(swarm, "start_altitude", altitude, ceiling)
+        elif swarm.has("start_altitude"):
+            swarm.fail("start_altitude", "only a 3-D world (world.dimensions: 3) has altitudes")
         spacing = swarm.number("start_min_spacing_m", spacing, minimum=0.0, maximum=MAX_LENGTH)
         density = swarm.choice("density", ("as_given", "constant"), density)
         reference = swarm.integer("reference_drones", reference, minimum=1, maximum=MAX_DRONES)
         k = math.sqrt(drones / reference) if density == "constant" else 1.0
         # (with constant density the spacing is checked in the scaled region)
-        _check_spacing(swarm, drones, _scaled(region, k), spacing)
+        _check_spacing(swarm, drones, _scaled(region, k), spacing, altitude if dims == 3 else None)
         swarm.finish()
     flocking_sec = top.section("flocking")
     law = _law(flocking_sec)
@@ -617,6 +708,9 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
     link = _link(top.section("link"))
     sensing = _sensing(top.section("sensing"))
     guard = _guard(top.section("guard"))
+    if dims == 3 and guard.enabled:
+        raise MissionError("guard.enabled", "the separation guard is planar: not in a 3-D world "
+                           "(world.dimensions: 3)", source)
     _check_degraded(link, sensing, guard, dynamics.dt, procedure.update, source)
     episodes = top.integer("episodes", d.episodes, minimum=1, maximum=10_000_000)
     seed = top.integer("seed", d.seed, minimum=0, maximum=2**63 - 1)
@@ -633,6 +727,9 @@ def spec_from_dict(data: Any, source: str | None = None) -> ExperimentSpec:
         drones=drones,
         start_region=region,
         start_min_spacing=spacing,
+        dimensions=dims,  # type: ignore[arg-type]
+        ceiling=ceiling,
+        start_altitude=altitude,
         flocking_preset=preset,  # type: ignore[arg-type]
         flocking_law=law,
         flocking=params,
@@ -714,22 +811,29 @@ def spec_to_dict(spec: ExperimentSpec) -> dict[str, Any]:
         layout["shapes"] = [dict(s) for s in lay.shapes]
     dyn = spec.dynamics
     proc = spec.procedure
+    world: dict[str, Any] = {
+        "size": list(spec.world_size),
+        "edges": spec.edges,
+        "target": list(spec.target),
+        "arrival_radius": spec.arrival_radius,
+        "obstacles": layout,
+    }
+    swarm: dict[str, Any] = {
+        "drones": spec.drones,
+        "start_region": list(spec.start_region),
+        "start_min_spacing_m": spec.start_min_spacing,
+    }
+    if spec.dimensions == 3:  # (2-D files and results keep exactly their old keys)
+        world = {"dimensions": 3, **world, "size": [*spec.world_size, spec.ceiling]}
+        layout["height"] = lay.height
+        layout["vertical_spacing"] = lay.vertical_spacing
+        swarm["start_altitude"] = list(spec.start_altitude)
     return {
         "name": spec.name,
         "description": spec.description,
         "units": spec.units,
-        "world": {
-            "size": list(spec.world_size),
-            "edges": spec.edges,
-            "target": list(spec.target),
-            "arrival_radius": spec.arrival_radius,
-            "obstacles": layout,
-        },
-        "swarm": {
-            "drones": spec.drones,
-            "start_region": list(spec.start_region),
-            "start_min_spacing_m": spec.start_min_spacing,
-        },
+        "world": world,
+        "swarm": swarm,
         "flocking": flocking,
         "dynamics": {
             "backend": dyn.backend,

@@ -3,7 +3,10 @@
 This module owns what the world contains and what counts as hitting it, shared by
 the fast-time experiments and the MAVLink SITL. Everything is 2-D on the horizontal
 plane (x/y = north/east metres in the SITL, paper units in the experiments);
-positions may carry a third axis, which is ignored for horizontal tests.
+positions may carry a third axis, which is ignored for horizontal tests unless a
+function is asked for ``dims=3`` (the 3-D experiments). In a 3-D world every obstacle
+is a vertical column over its 2-D shape, from the ground to a height
+(:func:`column_distance`, :func:`column_collisions`, :func:`column_points`).
 
 An :class:`ObstacleField` keeps two views of its shapes: sampled ``points`` (K, 2),
 which is what the flocking law's avoidance rule sees, and the exact geometry
@@ -40,6 +43,9 @@ __all__ = [
     "ObstacleField",
     "WorldEdges",
     "arrivals",
+    "column_collisions",
+    "column_distance",
+    "column_points",
     "drone_collisions",
     "paper_layout",
     "paper_walls",
@@ -334,14 +340,68 @@ def _min_point_distance(xy: FloatArray, points: FloatArray) -> FloatArray:
     return out
 
 
+def column_distance(field: ObstacleField, positions: ArrayLike, height: float | None) -> FloatArray:
+    """3-D distance from each position (..., N, 3) to the nearest obstacle column; (..., N).
+
+    Every shape of ``field`` is a solid vertical column over its footprint from the
+    ground to ``height`` (None: unbounded). Below its top the distance is the
+    horizontal one (``field.distance``); above it, sqrt(horizontal^2 + (z - height)^2)
+    (the distance to the top face or its rim). With ``collide_with="points"`` the
+    columns are vertical lines through the sampled points.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    flat = field.distance(pos)
+    if height is None:
+        return flat
+    above = np.maximum(pos[..., 2] - height, 0.0)
+    out: FloatArray = np.where(above > 0.0, np.sqrt(flat * flat + above * above), flat)
+    return out
+
+
+def column_collisions(
+    field: ObstacleField, positions: ArrayLike, collision_distance: float, height: float | None
+) -> BoolArray:
+    """True where a position (..., N, 3) is closer than ``collision_distance`` to a column.
+
+    The verdict of ``column_distance(...) < collision_distance``: below the tops it is
+    ``field.collides`` on the horizontal plane, bit for bit.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    hit = field.collides(pos, collision_distance)
+    if height is None:
+        return hit
+    above = pos[..., 2] > height
+    if not above.any():
+        return hit
+    d = column_distance(field, pos, height)
+    out: BoolArray = np.where(above, d < collision_distance, hit)
+    return out
+
+
+def column_points(points: ArrayLike, height: float, spacing: float) -> FloatArray:
+    """The avoidance points of columns over 2-D outline points (K, 2): (K x L, 3).
+
+    The outline repeated in L = ceil(height / spacing) + 1 evenly spaced layers from the
+    ground (z = 0) to the top (z = ``height``), layer after layer.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    layers = int(np.ceil(height / spacing)) + 1 if height > 0.0 else 1
+    z = np.linspace(0.0, height, layers)
+    out: FloatArray = np.concatenate(
+        [np.column_stack([pts, np.full(pts.shape[0], h)]) for h in z]
+    ) if pts.size else np.zeros((0, 3))
+    return out
+
+
 def drone_collisions(
-    positions: ArrayLike, active: ArrayLike | None, collision_distance: float
+    positions: ArrayLike, active: ArrayLike | None, collision_distance: float, dims: int = 2
 ) -> BoolArray:
     """(..., N) True for every active vehicle closer than the distance to another active one.
 
     Both vehicles of a colliding pair are flagged (the paper counts such a crash as 2).
+    Distances are horizontal (x, y), or with ``dims=3`` in 3-D (x, y, z).
     """
-    xy = _xy(positions)
+    xy = np.asarray(positions, dtype=np.float64)[..., :dims]
     n = xy.shape[-2]
     act = np.ones(xy.shape[:-1], dtype=bool) if active is None else np.asarray(active, bool)
     if n > DENSE_MAX_DRONES:
@@ -383,11 +443,12 @@ def _drone_collisions_near(xy: FloatArray, act: BoolArray, cd: float) -> BoolArr
 
 
 def arrivals(
-    positions: ArrayLike, active: ArrayLike | None, target: ArrayLike, radius: float
+    positions: ArrayLike, active: ArrayLike | None, target: ArrayLike, radius: float, dims: int = 2
 ) -> BoolArray:
-    """(..., N) True for active vehicles within ``radius`` of the target (..., 2 or D)."""
-    xy = _xy(positions)
-    tgt = np.asarray(target, dtype=np.float64)[..., :2]
+    """(..., N) True for active vehicles within ``radius`` of the target (..., 2 or D):
+    horizontal distance, or with ``dims=3`` the 3-D one (a target (x, y, z))."""
+    xy = np.asarray(positions, dtype=np.float64)[..., :dims]
+    tgt = np.asarray(target, dtype=np.float64)[..., :dims]
     d = np.linalg.norm(xy - tgt[..., None, :], axis=-1)
     hit: BoolArray = d < radius
     if active is not None:
@@ -402,10 +463,15 @@ class WorldEdges:
     ``wrap``: positions wrap around (as in the paper: distances ignore the wrap);
     ``walls``: positions are clamped and the outward velocity component removed;
     ``open``: nothing happens.
+
+    ``ceiling``: a 3-D world's height. With ``wrap`` or ``walls`` the altitude (third
+    axis) is then clamped to ``[0, ceiling]`` (the ground and the ceiling are walls, a
+    sky does not wrap) and the outward vertical velocity removed; None: z is free.
     """
 
     mode: EdgeMode = "open"
     size: tuple[float, float] = PAPER_WORLD_SIZE
+    ceiling: float | None = None
 
     def apply(
         self, position: FloatArray, velocity: FloatArray
@@ -416,6 +482,10 @@ class WorldEdges:
         pos = position.copy()
         vel = velocity.copy()
         xy = pos[..., :2]
+        if self.ceiling is not None and pos.shape[-1] > 2:
+            z, vz = pos[..., 2], vel[..., 2]
+            vel[..., 2] = np.where(((z < 0.0) & (vz < 0.0)) | ((z > self.ceiling) & (vz > 0.0)), 0.0, vz)
+            pos[..., 2] = np.clip(z, 0.0, self.ceiling)
         if self.mode == "wrap":
             pos[..., :2] = np.mod(xy, size)
             return pos, vel
