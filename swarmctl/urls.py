@@ -21,6 +21,7 @@ vehicle could find that port.
 
 from __future__ import annotations
 
+import ipaddress
 import re
 from dataclasses import dataclass
 from functools import cached_property
@@ -28,7 +29,15 @@ from typing import Literal
 
 from swarmctl.schema import show
 
-__all__ = ["DEFAULT_SERIAL_BAUD", "SCHEMES", "Endpoint", "Scheme", "UrlError", "parse_url"]
+__all__ = [
+    "DEFAULT_SERIAL_BAUD",
+    "SCHEMES",
+    "Endpoint",
+    "Scheme",
+    "UrlError",
+    "is_loopback_host",
+    "parse_url",
+]
 
 Scheme = Literal["udpin", "udpout", "tcp", "tcpin", "serial"]
 SCHEMES: tuple[Scheme, ...] = ("udpin", "udpout", "tcp", "tcpin", "serial")
@@ -131,3 +140,15 @@ def parse_url(url: object, *, allow_port_zero: bool = True) -> Endpoint:
     if port > 65535 or (port == 0 and not listens):
         raise UrlError(url, f"port {port} out of range 1..65535")
     return Endpoint(scheme, host, port)
+
+
+def is_loopback_host(host: str) -> bool:
+    """Whether only this machine can reach ``host``: ``localhost`` or a loopback address
+    (127.0.0.0/8, ::1). Any other name, an empty host and ``0.0.0.0`` are not."""
+    host = host.lower().rstrip(".").strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from swarmctl.console.protocol import hello_message
-from swarmctl.console.server import ConsoleServer, is_loopback
+from swarmctl.console.server import ConsoleServer
 from swarmctl.flight import Flight
 from swarmctl.mission.schema import Mission
 from swarmctl.telemetry.commands import OperatorCommand
+from swarmctl.urls import is_loopback_host
 from swarmctl.vehicle_fsm import State, Transition
 
 __all__ = ["LiveConsole"]
@@ -57,7 +58,7 @@ class LiveConsole:
     def warnings(self) -> list[str]:
         """What to tell the operator about the address before serving."""
         out = []
-        if not is_loopback(self.server.host) and self.server.ssl_context is None:
+        if not is_loopback_host(self.server.host) and self.server.ssl_context is None:
             out.append(f"the console listens on {self.server.host}, not loopback, without TLS: "
                        "the token and the telemetry cross the network in clear text "
                        "(give --web-cert and --web-key)")

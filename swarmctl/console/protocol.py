@@ -16,7 +16,15 @@ import numpy as np
 from swarmctl.mission.schema import COMMAND_ACTIONS, Mission
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
 
-__all__ = ["AIRBORNE_PHASES", "event_message", "hello_message", "snapshot_message"]
+__all__ = [
+    "AIRBORNE_PHASES",
+    "event_message",
+    "hello_message",
+    "min_separation_m",
+    "snapshot_head",
+    "snapshot_message",
+    "vehicle_entry",
+]
 
 # Vehicles counted for the swarm's current minimum separation: in the air under someone's command.
 AIRBORNE_PHASES = frozenset({"taking_off", "entering", "flocking", "stale", "rejoining", "holding",
@@ -75,7 +83,8 @@ def _heading_deg(v: VehicleSnapshot) -> float | None:
     return round(math.degrees(math.atan2(ve, vn)) % 360.0, 1)
 
 
-def _vehicle(v: VehicleSnapshot) -> dict[str, Any]:
+def vehicle_entry(v: VehicleSnapshot) -> dict[str, Any]:
+    """One vehicle of a snapshot message."""
     n, e, d = v.position_ned_m
     return {
         "vehicle_id": v.vehicle_id,
@@ -119,6 +128,18 @@ def snapshot_message(
     sensed_points_ne_m: Any = None,
 ) -> dict[str, Any]:
     """One snapshot as the page reads it; built off the control path (the push task)."""
+    msg = snapshot_head(snap, target_ne_m=target_ne_m, sensed_points_ne_m=sensed_points_ne_m)
+    msg["vehicles"] = [vehicle_entry(v) for v in snap.vehicles]
+    return msg
+
+
+def snapshot_head(
+    snap: SwarmSnapshot,
+    *,
+    target_ne_m: Sequence[float] | None = None,
+    sensed_points_ne_m: Any = None,
+) -> dict[str, Any]:
+    """The snapshot message without its ``vehicles`` (which the push task adds in pieces)."""
     target = None
     if target_ne_m is not None and all(math.isfinite(float(x)) for x in target_ne_m[:2]):
         target = [round(float(target_ne_m[0]), 2), round(float(target_ne_m[1]), 2)]
@@ -135,7 +156,6 @@ def snapshot_message(
         "bad_packets": snap.bad_packets,
         "target_ne_m": target,
         "sensed_points_ne_m": sensed,
-        "vehicles": [_vehicle(v) for v in snap.vehicles],
     }
 
 

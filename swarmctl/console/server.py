@@ -22,7 +22,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
-import ipaddress
 import json
 import logging
 import socket
@@ -36,7 +35,7 @@ from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
-from swarmctl.console.protocol import event_message, snapshot_message
+from swarmctl.console.protocol import event_message, snapshot_head, snapshot_message, vehicle_entry
 from swarmctl.errors import UserError
 from swarmctl.state import SwarmSnapshot
 from swarmctl.telemetry.commands import (
@@ -49,7 +48,7 @@ from swarmctl.telemetry.commands import (
 )
 from swarmctl.telemetry.jsonsafe import dumps
 
-__all__ = ["ConsoleServer", "ConsoleStats", "is_loopback", "parse_bind", "tls_context"]
+__all__ = ["ConsoleServer", "ConsoleStats", "parse_bind", "tls_context"]
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +57,7 @@ DEFAULT_PORT = 8765
 _EVENTS_KEPT = 500        # the event log a page gets when it connects
 _MAX_PAGES = 32           # WebSocket clients at once; more are refused (503)
 _MAX_BODY_BYTES = 16384   # a command body; parse_command then applies its own 4 KiB bound
-_YIELD_EVERY = 64         # vehicles converted between event-loop yields in the push task
+_YIELD_EVERY = 32         # vehicles converted between event-loop yields in the push task
 
 
 @dataclass
@@ -104,14 +103,6 @@ def tls_context(cert: str | None, key: str | None) -> ssl.SSLContext | None:
                         f"{getattr(err, 'strerror', None) or err}") from None
     return ctx
 
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class _Page:
@@ -289,14 +280,30 @@ class ConsoleServer:
             if pending is None or not self._pages:
                 continue
             snap, extras = pending
-            await asyncio.sleep(0)  # let a control tick due now run before the conversion
-            msg = snapshot_message(snap, target_ne_m=extras.get("target_ne_m"),
-                                   sensed_points_ne_m=extras.get("sensed_points_ne_m"))
+            msg, body = await self._encode(snap, extras)
             self.last_snapshot = msg
-            body = dumps(msg)
             self.stats.pushed += 1
             for page in list(self._pages):
                 page.put_snapshot(body)
+
+    async def _encode(self, snap: SwarmSnapshot, extras: dict[str, Any]) -> tuple[dict[str, Any], str]:
+        """The message and its JSON, in pieces of ``_YIELD_EVERY`` vehicles with the event loop
+        free between them: at 250 vehicles no piece holds a control tick for more than about
+        half a millisecond (the whole is about 3 ms)."""
+        await asyncio.sleep(0)  # let a control tick due now run first
+        msg = snapshot_head(snap, target_ne_m=extras.get("target_ne_m"),
+                            sensed_points_ne_m=extras.get("sensed_points_ne_m"))
+        head = dumps(msg)
+        entries: list[dict[str, Any]] = []
+        pieces: list[str] = []
+        vehicles = snap.vehicles
+        for k in range(0, len(vehicles), _YIELD_EVERY):
+            part = [vehicle_entry(v) for v in vehicles[k:k + _YIELD_EVERY]]
+            entries += part
+            pieces.append(dumps(part)[1:-1])
+            await asyncio.sleep(0)
+        msg["vehicles"] = entries
+        return msg, f'{head[:-1]},"vehicles":[{",".join(p for p in pieces if p)}]}}'
 
     # --- handlers ---------------------------------------------------------------------------------
     async def _index(self, request: web.Request) -> web.StreamResponse:

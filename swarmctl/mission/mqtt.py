@@ -11,7 +11,6 @@ bridge's log. The design and the broker configuration it needs: docs/telemetry.m
 
 from __future__ import annotations
 
-import ipaddress
 import os
 import re
 import ssl
@@ -24,6 +23,7 @@ from swarmctl.errors import FileError
 from swarmctl.files import KEY_LIMIT, check_regular_file, read_text_bounded
 from swarmctl.mission.schema import COMMAND_ACTIONS, MqttSpec, MqttTlsSpec
 from swarmctl.schema import Section, describe, show
+from swarmctl.urls import is_loopback_host
 
 __all__ = ["mqtt_warnings", "parse_mqtt"]
 
@@ -264,7 +264,7 @@ def mqtt_warnings(spec: MqttSpec) -> list[str]:
     if spec.tls is not None and not spec.tls.check_hostname:
         out.append("mqtt.tls.check_hostname: false: any server with a certificate from the CA can "
                    "pose as the broker")
-    if spec.tls is None and not _loopback(spec.host):
+    if spec.tls is None and not is_loopback_host(spec.host):
         if spec.password is not None:
             out.append(f"mqtt.tls: the broker password crosses the network to {spec.host} in clear "
                        "text; enable tls")
@@ -287,11 +287,3 @@ def _readable_by_others(path: Path) -> str:
         return ""
     return f"{' and '.join(who)} (mode {stat.S_IMODE(mode):04o})"
 
-
-def _loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False

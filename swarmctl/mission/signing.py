@@ -13,7 +13,6 @@ loopback (with ``signing: off``), and a key file that group or others may read.
 
 from __future__ import annotations
 
-import ipaddress
 import os
 import stat
 from collections.abc import Sequence
@@ -22,6 +21,7 @@ from typing import Any
 
 from swarmctl.mission.schema import LinkUrl, Mission, VehicleSpec
 from swarmctl.schema import Section, describe, fail
+from swarmctl.urls import is_loopback_host
 
 __all__ = ["SIGNING_MODES", "check_signing", "is_loopback", "parse_signing", "signing_warnings"]
 
@@ -34,13 +34,7 @@ def is_loopback(link: LinkUrl) -> bool:
     an empty host), any other name or address, and serial devices are not."""
     if link.scheme == "serial" or link.host is None:
         return False
-    host = link.host.lower().rstrip(".")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    return is_loopback_host(link.host)
 
 
 def parse_signing(top: Section) -> str:

@@ -135,8 +135,11 @@ async def test_a_page_that_does_not_read_costs_only_dropped_snapshots() -> None:
             for k in range(300):  # the page never reads; each offer must still return at once
                 srv.offer(_snapshot(k * 0.01))
                 await asyncio.sleep(0)
-            assert srv.stats.accepted == 300
-            assert srv.stats.pushed + srv.stats.replaced >= 299
+            st = srv.stats
+            assert st.accepted == 300
+            # each kept snapshot was pushed or replaced by a newer one; at most one waits and
+            # one is being encoded: nothing queues up behind a page that does not read
+            assert 0 <= st.accepted - st.pushed - st.replaced <= 2, st
             # one page holds at most one snapshot waiting: memory does not grow with the backlog
             page = next(iter(srv._pages))
             assert page.snapshot is None or isinstance(page.snapshot, str)

@@ -42,7 +42,7 @@ async def _phase_of(s: aiohttp.ClientSession, base: str, vid: str) -> str | None
 
 async def _until(s: aiohttp.ClientSession, base: str, vid: str, phase: str, timeout_s: float) -> None:
     async with asyncio.timeout(timeout_s):
-        while await _phase_of(s, base, vid) != phase:
+        while await _phase_of(s, base, vid) != phase:  # noqa: ASYNC110 -- state lives in another process: poll it
             await asyncio.sleep(0.1)
 
 
