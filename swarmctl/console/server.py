@@ -24,6 +24,7 @@ import contextlib
 import hmac
 import json
 import logging
+import os
 import socket
 import ssl
 from collections import deque
@@ -239,8 +240,8 @@ class ConsoleServer:
             sock = socket.create_server((self.host, self.port), family=family)
         except OSError as err:
             await runner.cleanup()
-            raise UserError(f"--web {self.host}:{self.port}: cannot listen: "
-                            f"{err.strerror or err}") from None
+            why = os.strerror(err.errno) if err.errno else str(err)
+            raise UserError(f"--web {self.host}:{self.port}: cannot listen: {why}") from None
         self.port = int(sock.getsockname()[1])  # the port the system chose for port 0
         await web.SockSite(runner, sock, ssl_context=self.ssl_context).start()
         self._runner = runner
