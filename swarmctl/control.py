@@ -16,6 +16,8 @@ separation breaches) through ``emit``; the supervisor decides what they mean.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 import math
 import time
@@ -215,8 +217,25 @@ class ControlLoop:
             else None
         )
         self._start: float | None = None
+        self._after_tick: list[asyncio.Future[None]] = []
 
     # ------------------------------------------------------------ the loop
+
+    async def after_next_tick(self, timeout_s: float = 0.5) -> None:
+        """Return right after the next tick ends, or after ``timeout_s`` (wall) without one.
+
+        For work in the loop's event loop that must not delay a tick (a telemetry snapshot
+        of 250 vehicles takes milliseconds): done then, it comes out of the slack before
+        the next tick, not out of that tick's start time.
+        """
+        waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._after_tick.append(waiter)
+        try:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(waiter), timeout_s)
+        finally:
+            if waiter in self._after_tick:
+                self._after_tick.remove(waiter)
 
     async def run(self, should_stop: Callable[[], bool]) -> None:
         """Tick until ``should_stop()``; deadlines are absolute so the rate never drifts."""
@@ -244,6 +263,10 @@ class ControlLoop:
             self.ticks += 1
             self.last_tick_s = now
             k += 1
+            waiters, self._after_tick = self._after_tick, []
+            for waiter in waiters:
+                if not waiter.done():
+                    waiter.set_result(None)
 
     # ------------------------------------------------------------ one tick
 

@@ -7,6 +7,7 @@ setpoints go nowhere; what is checked is what the loop decides.
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Any
 
 import numpy as np
@@ -224,6 +225,30 @@ async def test_deadlines_are_absolute_so_lateness_does_not_accumulate():
     assert all(x == pytest.approx(0.003) for k, x in enumerate(j) if k not in (5,))
     assert loop.timing.overruns == 2  # the stall skipped two whole periods, no burst
     assert loop.timing.summary()["jitter_p50_s"] == pytest.approx(0.003)
+
+
+async def test_after_next_tick_returns_when_a_tick_ends_and_on_its_timeout_without_one():
+    class _SlowClock(_Clock):  # ticks 20 ms apart in wall time, so a waiter can keep up
+        async def sleep_until(self, deadline: float) -> None:
+            await asyncio.sleep(0.02)
+            await super().sleep_until(deadline)
+
+    clock = _SlowClock()
+    loop = _loop(_mission(), clock, [(0, 0, -10), (0, 4, -10), (4, 0, -10)], state=State.CONNECTING)
+    seen: list[int] = []
+
+    async def waiter() -> None:
+        for _ in range(3):
+            await loop.after_next_tick(5.0)
+            seen.append(loop.ticks)  # woken after that tick: its count is already taken
+
+    task = asyncio.create_task(waiter())
+    await loop.run(lambda: loop.ticks >= 4)
+    await asyncio.wait_for(task, 5.0)
+    assert seen == [1, 2, 3]
+    t0 = time.monotonic()
+    await loop.after_next_tick(0.05)  # the loop is not running: the timeout ends the wait
+    assert time.monotonic() - t0 >= 0.04 and not loop._after_tick
 
 
 def test_a_conflict_within_the_position_error_is_not_reported():

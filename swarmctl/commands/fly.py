@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 
 _SNAPSHOT_HZ = 4.0
 _CONSOLE_HZ = 10.0  # with --web: the console's rate (MQTT and the view keep their own)
+_TICK_WAIT_S = 0.5  # a snapshot waits at most this (wall time) for a control tick to end
 # The signals that end a flight cleanly the first time, and at once the second.
 _SIGNAL_NAMES: dict[int, str] = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
 
@@ -205,10 +206,13 @@ async def fly(
     async def snapshots(telemetry: FlightTelemetry) -> None:
         period = 1.0 / (_SNAPSHOT_HZ if console is None else max(_SNAPSHOT_HZ, _CONSOLE_HZ))
         while True:
-            telemetry.update(flight.snapshot())
+            # right after a control tick: the snapshot's milliseconds then delay no tick
+            await flight.loop.after_next_tick(_TICK_WAIT_S)
+            snapshot = flight.snapshot()
+            telemetry.update(snapshot)
             commands = telemetry.commands()
             if console is not None:
-                console.update(clock.now())
+                console.update(snapshot)
                 commands += console.commands()
             for cmd in commands:
                 on_command(cmd)

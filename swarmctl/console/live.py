@@ -18,6 +18,7 @@ from swarmctl.console.protocol import hello_message
 from swarmctl.console.server import ConsoleServer
 from swarmctl.flight import Flight
 from swarmctl.mission.schema import Mission
+from swarmctl.state import SwarmSnapshot
 from swarmctl.telemetry.commands import OperatorCommand
 from swarmctl.urls import is_loopback_host
 from swarmctl.vehicle_fsm import State, Transition
@@ -71,13 +72,13 @@ class LiveConsole:
     async def close(self) -> None:
         await self.server.close()
 
-    def update(self, now_s: float) -> None:
-        """Each snapshot period (the flight's telemetry task): snapshot, new problems."""
+    def update(self, snapshot: SwarmSnapshot) -> None:
+        """Each snapshot period (the flight's telemetry task): the snapshot, new problems."""
         problems = self.flight.network.problems
         for text in problems[self._problems_seen:]:
-            self.server.event(now_s, text, "warning")
+            self.server.event(snapshot.time_s, text, "warning")
         self._problems_seen = len(problems)
-        self.server.offer(self.flight.snapshot())
+        self.server.offer(snapshot)
 
     def commands(self) -> list[OperatorCommand]:
         out: list[OperatorCommand] = []
