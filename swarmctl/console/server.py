@@ -308,7 +308,10 @@ class ConsoleServer:
 
     # --- handlers ---------------------------------------------------------------------------------
     async def _index(self, request: web.Request) -> web.StreamResponse:
-        return web.FileResponse(STATIC_DIR / "index.html")
+        response = web.FileResponse(STATIC_DIR / "index.html")
+        response.headers["Content-Security-Policy"] = content_security_policy(
+            self.hello.get("tile_url"))
+        return response
 
     async def _get_hello(self, request: web.Request) -> web.Response:
         return web.Response(text=self._hello_text, content_type="application/json")
@@ -426,6 +429,17 @@ def _same_origin(request: web.Request) -> bool:
     if origin is None:
         return True  # not a browser page (a script, a test client)
     return urlsplit(origin).netloc == request.host
+
+
+def content_security_policy(tile_url: str | None) -> str:
+    """The page's policy: its own modules and server only, images also from the tile host."""
+    images = "'self' data:"
+    if tile_url:
+        parts = urlsplit(tile_url)
+        if parts.scheme in ("http", "https") and parts.netloc:
+            images += f" {parts.scheme}://{parts.netloc}"
+    return ("default-src 'self'; script-src 'self'; style-src 'self'; "
+            f"img-src {images}; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'")
 
 
 async def _security_headers(request: web.Request, response: web.StreamResponse) -> None:

@@ -13,7 +13,7 @@ import aiohttp
 import pytest
 
 from swarmctl.console.protocol import min_separation_m, snapshot_message
-from swarmctl.console.server import ConsoleServer, parse_bind
+from swarmctl.console.server import ConsoleServer, content_security_policy, parse_bind
 from swarmctl.errors import UserError
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
 from swarmctl.telemetry.commands import OperatorCommand
@@ -196,3 +196,15 @@ def test_min_separation_counts_airborne_vehicles_only() -> None:
     assert min_separation_m(landed) is None
     msg = snapshot_message(snap, target_ne_m=[float("nan"), 1.0])
     assert msg["target_ne_m"] is None and msg["vehicles"][0]["position_ned_m"] == [0.0, 0.0, -10.0]
+
+
+async def test_the_page_is_served_with_a_policy_that_admits_only_its_server_and_tile_host(
+        server: ConsoleServer) -> None:
+    async with aiohttp.ClientSession() as s, s.get(server.url) as r:
+        assert r.status == 200 and "<canvas" in await r.text()
+        policy = r.headers["Content-Security-Policy"]
+        assert r.headers["X-Content-Type-Options"] == "nosniff"
+    assert "default-src 'self'" in policy and "connect-src 'self'" in policy
+    assert "img-src 'self' data:;" in policy
+    assert "https://tile.example.org" in content_security_policy("https://tile.example.org/{z}/{x}/{y}.png")
+    assert content_security_policy("javascript:alert(1)") == content_security_policy(None)
