@@ -15,7 +15,9 @@ import pytest
 from swarmctl.commands.fly import WebOptions, fly
 from tests.system.harness import load_on_free_ports
 
-pytestmark = [pytest.mark.system, pytest.mark.timeout(150)]
+# long: the page tests (tests/console/test_page.py) hold and resume a vehicle from its row in
+# CI; this one flies the whole mission to its end after the resume.
+pytestmark = [pytest.mark.system, pytest.mark.long, pytest.mark.timeout(150)]
 
 TOKEN = "console-test-token"
 
