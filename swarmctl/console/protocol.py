@@ -7,6 +7,7 @@ mission origin; the page draws ``[north_m, east_m]`` north up.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -15,6 +16,7 @@ import numpy as np
 
 from swarmctl.mission.schema import COMMAND_ACTIONS, Mission
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
+from swarmctl.telemetry.jsonsafe import dumps
 
 __all__ = [
     "AIRBORNE_PHASES",
@@ -24,6 +26,7 @@ __all__ = [
     "snapshot_head",
     "snapshot_message",
     "vehicle_entry",
+    "vehicle_json",
 ]
 
 # Vehicles counted for the swarm's current minimum separation: in the air under someone's command.
@@ -109,6 +112,49 @@ def vehicle_entry(v: VehicleSnapshot) -> dict[str, Any]:
         "crashed": v.crashed,
         "arrived": v.arrived,
     }
+
+
+_JSON_STRINGS: dict[str, str] = {}  # ids, phases and modes repeat every snapshot
+_BOOL = {True: "true", False: "false"}
+_VEHICLE_FORMAT = (
+    '{"vehicle_id":%s,"system_id":%d,"phase":%s,"mode":%s,"armed":%s,'
+    '"position_ned_m":[%.3f,%.3f,%.3f],"velocity_ned_m_s":[%.3f,%.3f,%.3f],'
+    '"speed_m_s":%.3f,"altitude_m":%.3f,"heading_deg":%s,"link_quality":%.3f,'
+    '"telemetry_age_s":%s,"rtt_s":%s,"heartbeat_age_s":%.3f,"guard_interventions":%d,'
+    '"neighbour_count":%d,"rejected":%d,"stale":%s,"lost":%s,"crashed":%s,"arrived":%s}'
+)
+
+
+def _json_string(text: str) -> str:
+    out = _JSON_STRINGS.get(text)
+    if out is None:
+        out = json.dumps(text)
+        if len(_JSON_STRINGS) < 4096:
+            _JSON_STRINGS[text] = out
+    return out
+
+
+def vehicle_json(v: VehicleSnapshot) -> str:
+    """``vehicle_entry(v)`` as JSON text, formatted directly (no dict, no encoder): a
+    250-vehicle snapshot in about a third of the time and with a fraction of the
+    allocations. Parsed, it equals ``jsonsafe.dumps(vehicle_entry(v))`` (tests check it);
+    a non-finite number takes that path (it becomes null)."""
+    n, e, d = v.position_ned_m
+    vn, ve, vd = v.velocity_ned_m_s
+    age, rtt, quality, heartbeat = v.telemetry_age_s, v.rtt_s, v.link_quality, v.heartbeat_age_s
+    finite = math.isfinite
+    if not (finite(n) and finite(e) and finite(d) and finite(vn) and finite(ve) and finite(vd)
+            and finite(quality) and finite(heartbeat)
+            and (age is None or finite(age)) and (rtt is None or finite(rtt))):
+        return dumps(vehicle_entry(v))
+    heading = _heading_deg(v)
+    return _VEHICLE_FORMAT % (
+        _json_string(v.vehicle_id), v.system_id, _json_string(v.phase), _json_string(v.mode),
+        _BOOL[bool(v.armed)], n, e, d, vn, ve, vd, math.sqrt(vn * vn + ve * ve + vd * vd), -d,
+        "null" if heading is None else repr(heading), quality,
+        "null" if age is None else f"{age:.4f}", "null" if rtt is None else f"{rtt:.4f}",
+        heartbeat, v.guard_interventions, v.neighbour_count, v.rejected,
+        _BOOL[bool(v.stale)], _BOOL[bool(v.lost)], _BOOL[bool(v.crashed)], _BOOL[bool(v.arrived)])
 
 
 def min_separation_m(vehicles: Sequence[VehicleSnapshot]) -> float | None:

@@ -36,7 +36,7 @@ from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
-from swarmctl.console.protocol import event_message, snapshot_head, snapshot_message, vehicle_entry
+from swarmctl.console.protocol import event_message, snapshot_head, snapshot_message, vehicle_json
 from swarmctl.errors import UserError
 from swarmctl.state import SwarmSnapshot
 from swarmctl.telemetry.commands import (
@@ -176,7 +176,8 @@ class ConsoleServer:
         self.stats = ConsoleStats()
         self.commands: asyncio.Queue[OperatorCommand] = asyncio.Queue(maxsize=64)
         self.events: deque[dict[str, Any]] = deque(maxlen=_EVENTS_KEPT)
-        self.last_snapshot: dict[str, Any] | None = None
+        self.last_snapshot_json: str | None = None  # the newest pushed snapshot message
+        self._last_time_s: float | None = None
         self._extras = extras
         self._clock = clock
         self._latest: SwarmSnapshot | None = None
@@ -281,30 +282,24 @@ class ConsoleServer:
             if pending is None or not self._pages:
                 continue
             snap, extras = pending
-            msg, body = await self._encode(snap, extras)
-            self.last_snapshot = msg
+            body = await self._encode(snap, extras)
+            self.last_snapshot_json, self._last_time_s = body, snap.time_s
             self.stats.pushed += 1
             for page in list(self._pages):
                 page.put_snapshot(body)
 
-    async def _encode(self, snap: SwarmSnapshot, extras: dict[str, Any]) -> tuple[dict[str, Any], str]:
-        """The message and its JSON, in pieces of ``_YIELD_EVERY`` vehicles with the event loop
-        free between them: at 250 vehicles no piece holds a control tick for more than about
-        half a millisecond (the whole is about 3 ms)."""
+    async def _encode(self, snap: SwarmSnapshot, extras: dict[str, Any]) -> str:
+        """The message's JSON, in pieces of ``_YIELD_EVERY`` vehicles with the event loop free
+        between them (at 250 vehicles about 1 ms in all: protocol.vehicle_json)."""
         await asyncio.sleep(0)  # let a control tick due now run first
-        msg = snapshot_head(snap, target_ne_m=extras.get("target_ne_m"),
-                            sensed_points_ne_m=extras.get("sensed_points_ne_m"))
-        head = dumps(msg)
-        entries: list[dict[str, Any]] = []
+        head = dumps(snapshot_head(snap, target_ne_m=extras.get("target_ne_m"),
+                                   sensed_points_ne_m=extras.get("sensed_points_ne_m")))
         pieces: list[str] = []
         vehicles = snap.vehicles
         for k in range(0, len(vehicles), _YIELD_EVERY):
-            part = [vehicle_entry(v) for v in vehicles[k:k + _YIELD_EVERY]]
-            entries += part
-            pieces.append(dumps(part)[1:-1])
+            pieces.append(",".join([vehicle_json(v) for v in vehicles[k:k + _YIELD_EVERY]]))
             await asyncio.sleep(0)
-        msg["vehicles"] = entries
-        return msg, f'{head[:-1]},"vehicles":[{",".join(p for p in pieces if p)}]}}'
+        return f'{head[:-1]},"vehicles":[{",".join(p for p in pieces if p)}]}}'
 
     # --- handlers ---------------------------------------------------------------------------------
     async def _index(self, request: web.Request) -> web.StreamResponse:
@@ -317,14 +312,15 @@ class ConsoleServer:
         return web.Response(text=self._hello_text, content_type="application/json")
 
     async def _get_state(self, request: web.Request) -> web.Response:
-        snapshot = self.last_snapshot
+        snapshot = self.last_snapshot_json or "null"
         latest = self._latest
-        if latest is not None and (snapshot is None or latest.time_s > snapshot["time_s"]):
-            snapshot = snapshot_message(latest)  # no page open: built on demand
-        body = {"hello": self.hello, "snapshot": snapshot, "events": list(self.events),
-                "stats": {"pages": self.stats.pages, "pushed": self.stats.pushed,
-                          "dropped": self.stats.dropped}}
-        return web.Response(text=dumps(body), content_type="application/json")
+        if latest is not None and (self._last_time_s is None or latest.time_s > self._last_time_s):
+            snapshot = dumps(snapshot_message(latest))  # no page open: built on demand
+        rest = dumps({"events": list(self.events),
+                      "stats": {"pages": self.stats.pages, "pushed": self.stats.pushed,
+                                "dropped": self.stats.dropped}})
+        text = f'{{"hello":{self._hello_text},"snapshot":{snapshot},{rest[1:]}'
+        return web.Response(text=text, content_type="application/json")
 
     async def _get_replay(self, request: web.Request) -> web.Response:
         if self._replay_text is None:
@@ -384,8 +380,8 @@ class ConsoleServer:
         await ws.send_str(self._hello_text)
         for e in list(self.events):
             await ws.send_str(dumps(e))
-        if self.last_snapshot is not None:
-            await ws.send_str(dumps(self.last_snapshot))
+        if self.last_snapshot_json is not None:
+            await ws.send_str(self.last_snapshot_json)
         page = _Page(ws, self.stats)
         self._pages.add(page)
         self.stats.pages = len(self._pages)
@@ -405,7 +401,7 @@ class ConsoleServer:
     def _now(self) -> float:
         if self._clock is not None:
             return self._clock()
-        return float(self.last_snapshot["time_s"]) if self.last_snapshot else 0.0
+        return self._last_time_s if self._last_time_s is not None else 0.0
 
 
 def _action_of(raw: bytes) -> str:
