@@ -205,6 +205,10 @@ async def fly(
 
     async def snapshots(telemetry: FlightTelemetry) -> None:
         period = 1.0 / (_SNAPSHOT_HZ if console is None else max(_SNAPSHOT_HZ, _CONSOLE_HZ))
+        # sleep to half a control tick before the next snapshot is due, then take it after that
+        # tick: one snapshot per period (sleeping the whole period, then waiting for a tick,
+        # gave 10 Hz snapshots only every third 20 Hz tick)
+        pause = max(0.0, period - 0.5 * flight.loop.period_s)
         while True:
             # right after a control tick: the snapshot's milliseconds then delay no tick
             await flight.loop.after_next_tick(_TICK_WAIT_S)
@@ -216,7 +220,7 @@ async def fly(
                 commands += console.commands()
             for cmd in commands:
                 on_command(cmd)
-            await clock.sleep(period)
+            await clock.sleep(pause)
 
     if console is not None:
         for warning in console.warnings:

@@ -182,7 +182,7 @@ class ConsoleServer:
         self._clock = clock
         self._latest: SwarmSnapshot | None = None
         self._period_s = 1.0 / rate_hz
-        self._last_accepted_s: float | None = None
+        self._due_s: float | None = None  # when the next snapshot is due (snapshot time)
         self._pending: tuple[SwarmSnapshot, dict[str, Any]] | None = None
         self._wakeup = asyncio.Event()
         self._pages: set[_Page] = set()
@@ -199,10 +199,14 @@ class ConsoleServer:
         self._latest = snapshot  # for GET /api/state
         if not self._pages:
             return False  # nobody is looking: nothing to build
-        last = self._last_accepted_s
-        if last is not None and snapshot.time_s - last < self._period_s * 0.999:
+        # on a schedule of one per period, a snapshot up to 10 % early kept: snapshots taken
+        # after control ticks (whose start times jitter) then keep the full rate, and the
+        # rate over any stretch stays at most rate_hz (the schedule advances a period per keep)
+        t, due = snapshot.time_s, self._due_s
+        if due is not None and t < due - 0.1 * self._period_s:
             return False
-        self._last_accepted_s = snapshot.time_s
+        self._due_s = t + self._period_s if due is None else max(due + self._period_s,
+                                                                 t + 0.9 * self._period_s)
         self.stats.accepted += 1
         if self._pending is not None:
             self.stats.replaced += 1

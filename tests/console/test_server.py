@@ -10,6 +10,7 @@ from dataclasses import replace
 from typing import Any
 
 import aiohttp
+import numpy as np
 import pytest
 
 from swarmctl.console.protocol import min_separation_m, snapshot_message
@@ -120,6 +121,22 @@ async def test_the_page_gets_hello_then_rate_limited_snapshots_and_events() -> N
             assert event["text"] == "px4-1: flocking -> holding"
     finally:
         await srv.close()
+
+
+async def test_snapshots_after_jittery_ticks_keep_the_rate_and_never_exceed_it() -> None:
+    srv = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=10.0)
+    srv._pages.add(object())  # type: ignore[arg-type]  # someone is looking (no push task runs)
+    rng = np.random.default_rng(3)
+    # every other 20 Hz tick, its end a few milliseconds either side of the 100 ms schedule
+    times = [0.1 * k + float(rng.uniform(-0.004, 0.004)) for k in range(100)]
+    assert sum(srv.offer(_snapshot(t)) for t in times) == 100  # the full 10 Hz, none lost
+    # offered faster than the rate (every 20 Hz tick, jittered): at most one per period
+    srv2 = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=10.0)
+    srv2._pages.add(object())  # type: ignore[arg-type]
+    fast = [0.05 * k + float(rng.uniform(-0.004, 0.004)) for k in range(200)]
+    kept = [t for t in fast if srv2.offer(_snapshot(t))]
+    assert 99 <= len(kept) <= 101
+    assert all(len([t for t in kept if a <= t < a + 1.0]) <= 11 for a in np.arange(0.0, 9.0, 0.25))
 
 
 async def test_a_page_that_does_not_read_costs_only_dropped_snapshots() -> None:
