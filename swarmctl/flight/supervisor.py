@@ -444,14 +444,18 @@ class Flight:
     def snapshot(self) -> SwarmSnapshot:
         now = self.clock.now()
         rec = self.loop.last_record
+        zero = (0.0, 0.0, 0.0)
+        # one conversion of the arrays to Python floats, not one per element (250 vehicles)
+        positions: list[list[float]] = [] if rec is None else rec.position_ned_m[:, :3].tolist()
+        velocities: list[list[float]] = [] if rec is None else rec.velocity_ned_m_s[:, :3].tolist()
         out = []
         for i, fv in enumerate(self.vehicles):
             s = fv.state
-            pos = (0.0, 0.0, 0.0)
-            vel = (0.0, 0.0, 0.0)
+            pos: tuple[float, float, float] = zero
+            vel: tuple[float, float, float] = zero
             if rec is not None:
-                pos = tuple(float(x) for x in rec.position_ned_m[i])  # type: ignore[assignment]
-                vel = tuple(float(x) for x in rec.velocity_ned_m_s[i])  # type: ignore[assignment]
+                pos = tuple(positions[i])  # type: ignore[assignment]
+                vel = tuple(velocities[i])  # type: ignore[assignment]
             state = fv.fsm.state
             out.append(
                 VehicleSnapshot(
