@@ -231,8 +231,11 @@ class ControlLoop:
         waiter: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._after_tick.append(waiter)
         try:
+            # asyncio.timeout, not wait_for: in Python 3.11 wait_for returns the result when
+            # the tick ends in the same iteration as a cancellation, and the cancel is lost
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(asyncio.shield(waiter), timeout_s)
+                async with asyncio.timeout(timeout_s):
+                    await waiter
         finally:
             if waiter in self._after_tick:
                 self._after_tick.remove(waiter)

@@ -251,6 +251,23 @@ async def test_after_next_tick_returns_when_a_tick_ends_and_on_its_timeout_witho
     assert time.monotonic() - t0 >= 0.04 and not loop._after_tick
 
 
+async def test_a_waiter_cancelled_as_its_tick_ends_is_cancelled_not_resumed():
+    """The tick's end and a cancellation in the same loop iteration: the cancellation wins
+    (asyncio.wait_for in Python 3.11 swallowed it, and a cancelled snapshot task then ran on
+    forever, holding the flight's task group open at the end of the flight)."""
+    loop = _loop(_mission(), _Clock(), [(0, 0, -10), (0, 4, -10), (4, 0, -10)], state=State.CONNECTING)
+    for _ in range(20):
+        task = asyncio.create_task(loop.after_next_tick(5.0))
+        await asyncio.sleep(0)  # the task waits for the tick
+        assert len(loop._after_tick) == 1
+        for waiter in loop._after_tick:  # what the loop does when a tick ends
+            waiter.set_result(None)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await asyncio.wait_for(task, 1.0)
+        assert not loop._after_tick
+
+
 def test_a_conflict_within_the_position_error_is_not_reported():
     """1.5 m GNSS error each: 0.3 m apart as seen may be 3.3 m apart in truth: no conflict."""
     clock = _Clock()

@@ -197,7 +197,8 @@ class MqttBridge:
         if task is None:
             return
         try:
-            await asyncio.wait_for(asyncio.shield(task), timeout_s)
+            async with asyncio.timeout(timeout_s):  # not wait_for: it can lose a cancellation (3.11)
+                await asyncio.shield(task)
         except TimeoutError:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -237,7 +238,8 @@ class MqttBridge:
                     "MQTT broker %s:%d: %s; retrying in %.1f s",
                     self.spec.host, self.spec.port, reason, delay)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._stop.wait(), delay)
+                async with asyncio.timeout(delay):
+                    await self._stop.wait()
 
     def _describe(self, err: BaseException) -> tuple[str, bool]:
         """One line for a failed connection or session, and whether it needs a person."""
