@@ -48,6 +48,7 @@ from swarmctl.telemetry.commands import (
     parse_command,
 )
 from swarmctl.telemetry.jsonsafe import dumps
+from swarmctl.urls import is_loopback_host
 
 __all__ = ["ConsoleServer", "ConsoleStats", "parse_bind", "tls_context"]
 
@@ -378,7 +379,10 @@ class ConsoleServer:
         if len(self._pages) >= _MAX_PAGES:
             self.stats.refused_pages += 1
             return _json({"ok": False, "error": f"at most {_MAX_PAGES} pages at once"}, 503)
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=4096)
+        # permessage-deflate only off this machine: on loopback a 250-vehicle snapshot (~110 kB,
+        # ~11 kB deflated) costs nothing to send and ~1.2 ms of deflate per page and message
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=4096,
+                                   compress=not is_loopback_host(self.host))
         await ws.prepare(request)
         # what a page needs first, sent whole (its handler may wait: nothing else does)
         await ws.send_str(self._hello_text)

@@ -225,3 +225,16 @@ async def test_the_page_is_served_with_a_policy_that_admits_only_its_server_and_
     assert "img-src 'self' data:;" in policy
     assert "https://tile.example.org" in content_security_policy("https://tile.example.org/{z}/{x}/{y}.png")
     assert content_security_policy("javascript:alert(1)") == content_security_policy(None)
+
+
+@pytest.mark.parametrize(("host", "deflated"), [("127.0.0.1", False), ("0.0.0.0", True)])
+async def test_snapshots_are_deflated_only_for_pages_off_this_machine(host: str, deflated: bool) -> None:
+    srv = ConsoleServer(HELLO, token=TOKEN, host=host, port=0)
+    await srv.start()
+    try:
+        url = f"http://127.0.0.1:{srv.port}/ws"  # a listener on every interface answers loopback too
+        async with aiohttp.ClientSession() as s, s.ws_connect(url, compress=15) as ws:
+            assert json.loads((await ws.receive(timeout=5)).data) == HELLO
+            assert bool(ws.compress) is deflated
+    finally:
+        await srv.close()
