@@ -3,13 +3,22 @@
 One flight (the bundled SITL as its own process, real time, as bench_fly flies it), then
 alternating windows of ``--window`` seconds of flocking: console closed (no page, no
 snapshot task: the controller as ``swarmctl fly`` runs without ``--web``) and console open
-(the server, snapshots at 10 Hz, and a real page: Debian's headless Chromium, a separate
-process, loading the console and drawing every snapshot). Per window, the tick start
-jitter p99 (lateness against the absolute deadline) and the tick compute p99; the figure
-is the median over open windows minus the median over closed ones, and each open window
-against the closed windows beside it (paired: the machine's load drifts slowly).
+(the server, snapshots at 10 Hz as ``swarmctl fly --web`` takes them, and a client). The
+client (``--client``): ``chromium``, one headless Debian Chromium started before the first
+window, with a tab on the console in each open window (drawing every snapshot);
+``websocket``, a process reading and parsing every message (the server's own cost);
+``burn``, no console at all and a process using 35 % of a core (the control: what any load
+of a browser's size costs the loop on this machine). ``--nice``, ``--sched-idle`` and
+``--client-cpus`` place the client below the controller or off its CPU.
 
-    .venv/bin/python -m bench.bench_console --vehicles 250 --pairs 4 --window 10 [--unaligned]
+Per window: tick start jitter p50/p95/p99 (lateness against the absolute deadline), tick
+compute p99, the controller's CPU and its event-loop thread's run-queue wait (ready, not
+running: /proc schedstat), the client's CPU, GC pauses. The figures: the median p99 over
+open windows minus that over closed ones, and each open window against the mean of the
+closed windows either side (paired: the machine's load drifts slowly).
+
+    .venv/bin/python -m bench.bench_console --client websocket --pairs 4 --window 20
+    .venv/bin/python -m bench.bench_console --client chromium --pairs 3 --window 20 [--client-cpus 1]
 """
 
 from __future__ import annotations
@@ -20,16 +29,18 @@ import contextlib
 import gc
 import json
 import logging
+import os
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
+import aiohttp
 import numpy as np
 
 from bench.bench_fly import bench_mission
@@ -59,32 +70,134 @@ async def main():
 asyncio.run(main())
 """
 
+# The control for both: no console at all, a process burning a browser's share of a core
+# (35 ms of every 100 ms, on the snapshots' rhythm): what any such load costs the loop here.
+_BURNER = """
+import time
+while True:
+    t = time.monotonic()
+    while time.monotonic() - t < 0.035:
+        pass
+    time.sleep(0.065)
+"""
 
-@contextlib.asynccontextmanager
-async def page(url: str, profile: Path, client: str = "chromium",
-               nice: int = 0) -> AsyncIterator[asyncio.subprocess.Process]:
-    """A client process on ``url``: headless Chromium showing the console, or a WebSocket reader."""
-    prefix = ["nice", "-n", str(nice)] if nice else []
-    if client == "chromium":
-        argv = [CHROMIUM, *CHROMIUM_ARGS, f"--user-data-dir={profile}", url]
-    else:
+
+class Client:
+    """The open console's client, on the same machine as the controller and the SITL.
+
+    ``chromium``: one headless Chromium for the whole run, started (on about:blank) before the
+    first window, so that its start-up is in no window; a window with the console open has a
+    tab on the console (opened and closed through the DevTools HTTP endpoint), a closed window
+    has none. ``websocket``: a process reading the WebSocket and parsing every message (what
+    a page does before it draws), started and stopped per window.
+    """
+
+    def __init__(self, kind: str, profile: Path, nice: int = 0, idle: bool = False,
+                 cpus: str | None = None) -> None:
+        self.kind, self.profile = kind, profile
+        self.prefix = ["nice", "-n", str(nice)] if nice else []
+        if cpus:  # the client kept to these CPUs (taskset), the controller's scheduler free
+            self.prefix = ["taskset", "-c", cpus, *self.prefix]
+        if idle:  # SCHED_IDLE: runs only when no normal task wants the CPU
+            self.prefix = ["chrt", "--idle", "0", *self.prefix]
+        self.browser: asyncio.subprocess.Process | None = None
+        self.devtools = ""
+        self.reader: asyncio.subprocess.Process | None = None
+        self.tab: str | None = None
+
+    @property
+    def pid(self) -> int | None:
+        proc = self.browser or self.reader
+        return None if proc is None else proc.pid
+
+    async def start(self) -> None:
+        if self.kind != "chromium":
+            return
+        self.browser = await asyncio.create_subprocess_exec(
+            *self.prefix, CHROMIUM, *CHROMIUM_ARGS, f"--user-data-dir={self.profile}", "about:blank",
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        port_file = self.profile / "DevToolsActivePort"
+        for _ in range(300):
+            if port_file.exists() and port_file.read_text().strip():
+                break
+            await asyncio.sleep(0.1)
+        else:
+            raise RuntimeError("chromium did not open its DevTools port")
+        self.devtools = f"http://127.0.0.1:{port_file.read_text().split()[0]}"
+
+    async def open(self, url: str) -> None:
+        if self.kind == "chromium":
+            async with aiohttp.ClientSession() as s, s.put(
+                    f"{self.devtools}/json/new?{quote(url, safe='')}") as r:
+                self.tab = (await r.json())["id"]
+            return
         ws_url = url.split("?")[0].replace("http://", "ws://").rstrip("/") + "/ws"
-        argv = [sys.executable, "-c", _WS_READER, ws_url]
-    proc = await asyncio.create_subprocess_exec(
-        *prefix, *argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        yield proc
-    finally:
-        proc.terminate()
+        argv = ["-c", _BURNER] if self.kind == "burn" else ["-c", _WS_READER, ws_url]
+        self.reader = await asyncio.create_subprocess_exec(
+            *self.prefix, sys.executable, *argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    async def close(self) -> None:
+        if self.tab is not None:
+            async with aiohttp.ClientSession() as s, s.get(f"{self.devtools}/json/close/{self.tab}"):
+                pass
+            self.tab = None
+        if self.reader is not None:
+            await _stop(self.reader)
+            self.reader = None
+
+    async def stop(self) -> None:
+        await self.close()
+        if self.browser is not None:
+            await _stop(self.browser)
+            self.browser = None
+
+
+def _tree_cpu_s(root: int | None) -> float:
+    """CPU time (user + system) of a process and all its descendants now (Linux /proc)."""
+    if root is None:
+        return 0.0
+    tick = os.sysconf("SC_CLK_TCK")
+    children: dict[int, list[int]] = {}
+    cpu: dict[int, float] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
         try:
-            await asyncio.wait_for(proc.wait(), 10)
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        children.setdefault(int(fields[1]), []).append(int(entry.name))
+        cpu[int(entry.name)] = (int(fields[11]) + int(fields[12])) / tick
+    total, todo = 0.0, [root]
+    while todo:
+        pid = todo.pop()
+        total += cpu.get(pid, 0.0)
+        todo += children.get(pid, [])
+    return total
 
 
-async def measure(n: int, pairs: int, window_s: float, rate_hz: float,
-                  aligned: bool = True, client: str = "chromium", nice: int = 0) -> dict[str, Any]:
+def _runqueue_wait_s() -> float:
+    """Time this process's main thread has spent ready to run but waiting for a CPU (Linux)."""
+    try:
+        fields = Path(f"/proc/self/task/{os.getpid()}/schedstat").read_text().split()
+    except OSError:
+        return float("nan")
+    return int(fields[1]) / 1e9
+
+
+async def _stop(proc: asyncio.subprocess.Process) -> None:
+    proc.terminate()
+    try:
+        await asyncio.wait_for(proc.wait(), 10)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+
+
+async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: bool = True,
+                  client: str = "chromium", nice: int = 0, idle: bool = False,
+                  cpus: str | None = None, settle_s: float = 3.0) -> dict[str, Any]:
     base = free_port_block(n)
     mission = bench_mission(n, base, rate_hz)
     windows: list[dict[str, Any]] = []
@@ -107,6 +220,7 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float,
             await asyncio.sleep(2.0)
             timing = flight.loop.timing
             gc_ms: list[float] = []
+            gc_full: list[float] = []  # generation 2 only
             gc_t0 = [0.0]
 
             def on_gc(phase: str, info: dict[str, Any]) -> None:
@@ -114,25 +228,39 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float,
                     gc_t0[0] = time.perf_counter()
                 elif info["generation"] >= 1:
                     gc_ms.append((time.perf_counter() - gc_t0[0]) * 1e3)
+                    if info["generation"] == 2:
+                        gc_full.append(gc_ms[-1])
             gc.callbacks.append(on_gc)
 
             async def window(open_: bool) -> dict[str, Any]:
                 k0, pushed0 = len(timing.jitter_s), console.server.stats.pushed
                 gc_ms.clear()
-                cpu0, wall0 = time.process_time(), time.monotonic()
+                gc_full.clear()
+                cpu0, wall0, wait0 = time.process_time(), time.monotonic(), _runqueue_wait_s()
+                client0 = _tree_cpu_s(browser.pid)
                 await asyncio.sleep(window_s)
-                cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+                wall = time.monotonic() - wall0
+                client_cpu = (_tree_cpu_s(browser.pid) - client0) / wall
+                cpu = (time.process_time() - cpu0) / wall
+                waiting = (_runqueue_wait_s() - wait0) / wall
                 if task.done():
                     raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
                 jitter = np.array(timing.jitter_s[k0:]) * 1e3
                 compute = np.array(timing.compute_s[k0:]) * 1e3
                 return {"open": open_, "ticks": int(jitter.size),
                         "jitter_p50_ms": float(np.percentile(jitter, 50)),
+                        "jitter_p95_ms": float(np.percentile(jitter, 95)),
                         "jitter_p99_ms": float(np.percentile(jitter, 99)),
+                        "late_over_20ms": int((jitter > 20.0).sum()),
                         "compute_p99_ms": float(np.percentile(compute, 99)),
                         "controller_cpu": cpu,
+                        "client_cpu": client_cpu,  # the browser's processes (or the reader)
+                        # the event loop's thread ready to run but not running (its run queue)
+                        "runqueue_wait_ms_per_s": waiting * 1e3,
                         "gc_max_ms": max(gc_ms, default=0.0), "gc_total_ms": sum(gc_ms),
-                        "gc_count": len(gc_ms),
+                        "gc_count": len(gc_ms), "gc_full_count": len(gc_full),
+                        "gc_full_max_ms": max(gc_full, default=0.0),
+                        "gc_tracked_objects": len(gc.get_objects()),
                         "pushed": console.server.stats.pushed - pushed0,
                         "pages": console.server.stats.pages}
 
@@ -145,27 +273,42 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float,
                     console.update(flight.snapshot())
                     await asyncio.sleep(pause)
 
-            for k in range(pairs):
+            browser = Client(client, Path(tmp) / "profile", nice, idle, cpus)
+            print(f"  flocking; starting the {client} client", flush=True)
+            await browser.start()
+            await asyncio.sleep(settle_s)  # the browser's start-up is over
+            for _ in range(pairs):
                 windows.append(await window(False))
-                feeder = asyncio.create_task(snapshots())
-                async with page(url, Path(tmp) / f"profile-{k}", client, nice):
-                    for _ in range(200):  # the page connects (a few hundred ms) before measuring
-                        if console.server.stats.pages:
-                            break
-                        await asyncio.sleep(0.05)
-                    await asyncio.sleep(1.0)
-                    windows.append(await window(True))
-                feeder.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await feeder
-                await asyncio.sleep(1.0)  # the page's process is gone
+                feeder = asyncio.create_task(snapshots()) if client != "burn" else None
+                print("  opening the console", flush=True)
+                await browser.open(url)
+                for _ in range(200):  # the page connects (a few hundred ms) before measuring
+                    if console.server.stats.pages or client == "burn":
+                        break
+                    await asyncio.sleep(0.05)
+                else:
+                    raise RuntimeError(f"the {client} client never connected to {url}")
+                await asyncio.sleep(settle_s)  # its first load and draws are over
+                windows.append(await window(True))
+                await browser.close()
+                if feeder is not None:
+                    feeder.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await feeder
+                await asyncio.sleep(settle_s)  # the page is gone
                 shut, up = windows[-2], windows[-1]
-                print(f"  pair {k + 1}: closed p99 {shut['jitter_p99_ms']:.2f} ms, open p99 "
+                print(f"  pair {len(windows) // 2}: closed p95/p99 {shut['jitter_p95_ms']:.2f}/"
+                      f"{shut['jitter_p99_ms']:.2f} ms, open {up['jitter_p95_ms']:.2f}/"
                       f"{up['jitter_p99_ms']:.2f} ms; controller CPU {shut['controller_cpu']:.0%} / "
-                      f"{up['controller_cpu']:.0%}; gc>=1 max {shut['gc_max_ms']:.1f} / "
+                      f"{up['controller_cpu']:.0%}; client CPU {shut['client_cpu']:.0%} / "
+                      f"{up['client_cpu']:.0%}; run-queue wait {shut['runqueue_wait_ms_per_s']:.0f} / "
+                      f"{up['runqueue_wait_ms_per_s']:.0f} ms/s; gc>=1 max {shut['gc_max_ms']:.1f} / "
                       f"{up['gc_max_ms']:.1f} ms, n {shut['gc_count']} / {up['gc_count']} "
+                      f"(full {shut['gc_full_count']} / {up['gc_full_count']}, tracked "
+                      f"{up['gc_tracked_objects']}) "
                       f"({up['pushed']} snapshots pushed, {up['pages']} page)", flush=True)
             windows.append(await window(False))
+            await browser.stop()
             flight.request_stop("hold", reason="benchmark done")
             await asyncio.wait_for(task, 120.0)
             await console.close()
@@ -175,7 +318,9 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float,
     paired = [windows[2 * k + 1]["jitter_p99_ms"]
               - (windows[2 * k]["jitter_p99_ms"] + windows[2 * k + 2]["jitter_p99_ms"]) / 2
               for k in range(pairs)]
-    return {"vehicles": n, "aligned": aligned, "client": client, "nice": nice, "windows": windows,
+    return {"vehicles": n, "aligned": aligned, "client": client, "nice": nice, "sched_idle": idle,
+            "client_cpus": cpus,
+            "windows": windows,
             "closed_p99_median_ms": statistics.median(closed),
             "open_p99_median_ms": statistics.median(opened),
             "change_p99_ms": statistics.median(opened) - statistics.median(closed),
@@ -192,15 +337,20 @@ def main() -> None:
     p.add_argument("--unaligned", action="store_true",
                    help="take snapshots on their own clock, not right after a control tick "
                         "(what swarmctl fly did before ControlLoop.after_next_tick)")
-    p.add_argument("--client", choices=("chromium", "websocket"), default="chromium",
+    p.add_argument("--client", choices=("chromium", "websocket", "burn"), default="chromium",
                    help="the open console's client: a Chromium page, or a process reading the "
-                        "WebSocket (the server's cost without a browser's drawing on these cores)")
+                        "WebSocket (the server's cost without a browser's drawing on these cores); "
+                        "burn: no console, a process using 35%% of a core (the control)")
     p.add_argument("--nice", type=int, default=0, help="run the client at this niceness")
+    p.add_argument("--sched-idle", action="store_true",
+                   help="run the client under SCHED_IDLE (chrt --idle): only on CPU time nothing "
+                        "else wants")
+    p.add_argument("--client-cpus", help="keep the client to these CPUs (taskset -c), e.g. 1")
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args()
     logging.basicConfig(level=logging.ERROR)
     r = asyncio.run(measure(args.vehicles, args.pairs, args.window, args.rate, not args.unaligned,
-                           args.client, args.nice))
+                           args.client, args.nice, args.sched_idle, args.client_cpus))
     print(f"{args.vehicles} vehicles: jitter p99 median closed {r['closed_p99_median_ms']:.2f} ms, "
           f"open {r['open_p99_median_ms']:.2f} ms, change {r['change_p99_ms']:+.2f} ms; paired "
           f"changes {', '.join(f'{x:+.2f}' for x in r['paired_change_p99_ms'])} "

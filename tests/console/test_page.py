@@ -10,7 +10,6 @@ Last, the page stays smooth with 250 vehicles (the real server, synthetic snapsh
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import json
 import math
@@ -20,7 +19,6 @@ import signal
 import struct
 import subprocess
 import sys
-import threading
 import time
 import zlib
 from collections.abc import Iterator
@@ -30,10 +28,7 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, Page, Route
 
-from swarmctl.console.protocol import hello_message
-from swarmctl.console.server import ConsoleServer
-from swarmctl.mission import Mission, parse_mission, read_yaml
-from swarmctl.state import SwarmSnapshot, VehicleSnapshot
+from swarmctl.mission import read_yaml
 from tests.console.conftest import (
     VIEWPORT,
     ConsolePage,
@@ -45,7 +40,7 @@ from tests.console.conftest import (
     stop_process,
     wait_for,
 )
-from tests.system.harness import MISSIONS
+from tests.console.synthetic import threaded_console
 
 pytestmark = [pytest.mark.system, pytest.mark.timed, pytest.mark.timeout(240)]
 
@@ -401,98 +396,10 @@ def test_replay_of_the_flight_plays_to_its_last_frame(
 N_LARGE = 250
 
 
-def _large_snapshot(t: float, ids: list[str]) -> SwarmSnapshot:
-    side = math.ceil(math.sqrt(len(ids)))
-    vehicles = []
-    for k, vid in enumerate(ids):
-        a = 0.2 * t + 0.01 * k
-        n0, e0 = 4.0 * (k // side), 4.0 * (k % side)
-        n, e = n0 + 3.0 * math.cos(a), e0 + 3.0 * math.sin(a)
-        vn, ve = -0.6 * math.sin(a), 0.6 * math.cos(a)
-        phase = ("flocking", "holding", "landing", "stale")[k % 4] if k % 10 == 0 else "flocking"
-        vehicles.append(VehicleSnapshot(vid, k + 1, phase, "OFFBOARD", True, (n, e, -10.0), (vn, ve, 0.0),
-                                        telemetry_age_s=0.05, rtt_s=0.004, guard_interventions=k % 7))
-    return SwarmSnapshot(time_s=t, elapsed_s=t, vehicles=tuple(vehicles), compactness_m=30.0,
-                         waypoint_index=0, waypoint_count=2, phase="flock")
-
-
-class ThreadedConsole:
-    """A live ConsoleServer fed synthetic snapshots at 10 Hz, on its own event loop in a thread
-    (the browser, Playwright's sync API, keeps the test's thread). ``stop()`` and ``start()``
-    again serve on the same port with the same token: a server that went away and came back."""
-
-    def __init__(self, hello: dict[str, Any], ids: list[str], token: str = "test-token") -> None:
-        self.hello, self.ids, self.token = hello, ids, token
-        self.port = 0
-        self.t = 0.0
-        self.server: ConsoleServer | None = None
-        self._feeder: asyncio.Task[None] | None = None
-        self.loop = asyncio.new_event_loop()
-        self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-        self.thread.start()
-
-    def _call(self, coro: Any) -> Any:
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(15)
-
-    async def _start(self) -> str:
-        server = ConsoleServer(self.hello, token=self.token, host="127.0.0.1", port=self.port,
-                               vehicle_ids=self.ids, rate_hz=10.0)
-        await server.start()
-        self.server, self.port = server, server.port
-        self._feeder = asyncio.create_task(self._feed())
-        return server.url_with_token
-
-    async def _feed(self) -> None:
-        while self.server is not None:
-            self.server.offer(_large_snapshot(self.t, self.ids))
-            self.t += 0.1
-            await asyncio.sleep(0.1)
-
-    async def _stop(self) -> None:
-        if self._feeder is not None:
-            self._feeder.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._feeder
-        if self.server is not None:
-            await self.server.close()
-        self.server = self._feeder = None
-
-    def start(self) -> str:
-        """Serve; the URL with the token."""
-        return str(self._call(self._start()))
-
-    def stop(self) -> None:
-        self._call(self._stop())
-
-    def close(self) -> None:
-        self.stop()
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self.thread.join(10)
-        self.loop.close()
-
-
-def _demo_mission(count: int) -> Mission:
-    doc = read_yaml(MISSIONS / "demo.yaml")
-    doc["vehicles"][0]["count"] = count
-    if count > 6:
-        doc["geofence"] = None  # the SITL's start grid of more vehicles reaches outside it
-    return parse_mission(doc, MISSIONS / "demo.yaml")
-
-
-@contextlib.contextmanager
-def _threaded_console(count: int, **hello_options: Any) -> Iterator[ThreadedConsole]:
-    mission = _demo_mission(count)
-    console = ThreadedConsole(hello_message(mission, **hello_options), [v.id for v in mission.vehicles])
-    try:
-        yield console
-    finally:
-        console.close()
-
-
 @pytest.fixture
 def large_console() -> Iterator[str]:
     """A live console of 250 vehicles: its URL with the token."""
-    with _threaded_console(N_LARGE) as console:
+    with threaded_console(N_LARGE) as console:
         yield console.start()
 
 
@@ -566,7 +473,7 @@ def _screen_pixel(page: Page, x: float, y: float) -> tuple[int, int, int]:
 
 def test_map_tiles_only_with_a_tile_url_and_at_the_mission_origin(browser: Browser) -> None:
     tile_rgb = (201, 121, 41)
-    with _threaded_console(6, tile_url="http://tiles.invalid/{z}/{x}/{y}.png") as console:
+    with threaded_console(6, tile_url="http://tiles.invalid/{z}/{x}/{y}.png") as console:
         url = console.start()
         page = browser.new_page(viewport=VIEWPORT)
         try:
@@ -610,7 +517,7 @@ def test_map_tiles_only_with_a_tile_url_and_at_the_mission_origin(browser: Brows
 
 
 def test_page_reconnects_when_the_server_comes_back(browser: Browser) -> None:
-    with _threaded_console(6) as console, _console(browser, console.start()) as cp:
+    with threaded_console(6) as console, _console(browser, console.start()) as cp:
         page = cp.page
         wait_for(lambda: page.get_attribute("#status", "data-state") == "live", 10, "live", page=page)
         wait_for(lambda: cp.js("() => window.swarmConsole.snapshots") > 3, 10, "snapshots", page=page)
