@@ -13,7 +13,7 @@ from typing import Any
 __all__ = ["SwarmSnapshot", "VehicleSnapshot"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # no __dict__: 250 fewer tracked objects per snapshot
 class VehicleSnapshot:
     vehicle_id: str
     system_id: int
@@ -49,7 +49,7 @@ class VehicleSnapshot:
         return d
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class SwarmSnapshot:
     time_s: float                 # controller clock
     elapsed_s: float              # since the flight started
