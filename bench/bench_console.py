@@ -232,6 +232,8 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
                         gc_full.append(gc_ms[-1])
             gc.callbacks.append(on_gc)
 
+            pooled: dict[bool, list[np.ndarray]] = {False: [], True: []}
+
             async def window(open_: bool) -> dict[str, Any]:
                 k0, pushed0 = len(timing.jitter_s), console.server.stats.pushed
                 gc_ms.clear()
@@ -247,6 +249,7 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
                     raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
                 jitter = np.array(timing.jitter_s[k0:]) * 1e3
                 compute = np.array(timing.compute_s[k0:]) * 1e3
+                pooled[open_].append(jitter)
                 return {"open": open_, "ticks": int(jitter.size),
                         "jitter_p50_ms": float(np.percentile(jitter, 50)),
                         "jitter_p95_ms": float(np.percentile(jitter, 95)),
@@ -318,9 +321,23 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
     paired = [windows[2 * k + 1]["jitter_p99_ms"]
               - (windows[2 * k]["jitter_p99_ms"] + windows[2 * k + 2]["jitter_p99_ms"]) / 2
               for k in range(pairs)]
+    # every tick of the open windows against every tick of the closed ones (short windows
+    # alternating: the machine's drift falls on both), with a bootstrap over windows
+    shut_all, open_all = np.concatenate(pooled[False]), np.concatenate(pooled[True])
+    pooled_change = float(np.percentile(open_all, 99) - np.percentile(shut_all, 99))
+    rng = np.random.default_rng(0)
+    boot = []
+    for _ in range(2000):
+        a = [pooled[False][i] for i in rng.integers(0, len(pooled[False]), len(pooled[False]))]
+        b = [pooled[True][i] for i in rng.integers(0, len(pooled[True]), len(pooled[True]))]
+        boot.append(np.percentile(np.concatenate(b), 99) - np.percentile(np.concatenate(a), 99))
+    lo, hi = (float(x) for x in np.percentile(boot, [5, 95]))
     return {"vehicles": n, "aligned": aligned, "client": client, "nice": nice, "sched_idle": idle,
             "client_cpus": cpus,
             "windows": windows,
+            "pooled_p99_closed_ms": float(np.percentile(shut_all, 99)),
+            "pooled_p99_open_ms": float(np.percentile(open_all, 99)),
+            "pooled_change_p99_ms": pooled_change, "pooled_change_p99_ci90_ms": [lo, hi],
             "closed_p99_median_ms": statistics.median(closed),
             "open_p99_median_ms": statistics.median(opened),
             "change_p99_ms": statistics.median(opened) - statistics.median(closed),
@@ -345,16 +362,21 @@ def main() -> None:
     p.add_argument("--sched-idle", action="store_true",
                    help="run the client under SCHED_IDLE (chrt --idle): only on CPU time nothing "
                         "else wants")
+    p.add_argument("--settle", type=float, default=3.0,
+                   help="seconds after a client opens or closes before the next window")
     p.add_argument("--client-cpus", help="keep the client to these CPUs (taskset -c), e.g. 1")
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args()
     logging.basicConfig(level=logging.ERROR)
     r = asyncio.run(measure(args.vehicles, args.pairs, args.window, args.rate, not args.unaligned,
-                           args.client, args.nice, args.sched_idle, args.client_cpus))
+                           args.client, args.nice, args.sched_idle, args.client_cpus, args.settle))
     print(f"{args.vehicles} vehicles: jitter p99 median closed {r['closed_p99_median_ms']:.2f} ms, "
           f"open {r['open_p99_median_ms']:.2f} ms, change {r['change_p99_ms']:+.2f} ms; paired "
           f"changes {', '.join(f'{x:+.2f}' for x in r['paired_change_p99_ms'])} "
-          f"(median {r['paired_change_median_ms']:+.2f} ms)")
+          f"(median {r['paired_change_median_ms']:+.2f} ms); pooled ticks p99 closed "
+          f"{r['pooled_p99_closed_ms']:.2f} ms, open {r['pooled_p99_open_ms']:.2f} ms, change "
+          f"{r['pooled_change_p99_ms']:+.2f} ms (90 % CI over windows "
+          f"{r['pooled_change_p99_ci90_ms'][0]:+.2f} to {r['pooled_change_p99_ci90_ms'][1]:+.2f})")
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2))
 
