@@ -399,12 +399,14 @@ class MqttBridge:
         self.stats.commands += 1
         log.info("operator command %s for %s from %s", command.action,
                  command.vehicle_id or "all", _printable(command.sender or "?"))
-        await client.publish(self.topics.command_ack, dumps(command.to_dict()), qos=1)
+        # the handler first, then the ack: whoever sees the ack sees the command in effect
+        # (publishing awaits the broker, and the operator's copy of the ack can arrive first)
         if self._on_command is not None:
             try:
                 self._on_command(command)
             except Exception:
                 log.exception("operator command handler failed for %s", command.to_dict())
+        await client.publish(self.topics.command_ack, dumps(command.to_dict()), qos=1)
 
     def _accept(self, sender: str | None, action: str | None, payload: Any,
                 retained: bool) -> OperatorCommand:
