@@ -63,6 +63,7 @@ async def _fly(
     return seen
 
 
+@pytest.mark.long  # a minute of wall time: scripts/long-tests.sh (CI flies the 1.5 m GNSS case)
 async def test_500_ms_latency_with_200_ms_jitter_on_every_link_ends_with_no_collision() -> None:
     got = await _fly(Cell("lat500jit200", latency_ms=500, jitter_ms=200))
     report = got["report"]
