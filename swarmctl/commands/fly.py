@@ -24,9 +24,12 @@ import sys
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from swarmctl.errors import LinkError, MissionError, UserError
+
+if TYPE_CHECKING:
+    from swarmctl.state import SwarmSnapshot
 
 __all__ = ["add_arguments", "fly", "run"]
 
@@ -139,6 +142,7 @@ async def fly(
 ) -> int:
     """Fly ``mission``; returns the exit status (see :mod:`swarmctl.flight.report`)."""
     from swarmctl.flight import Flight
+    from swarmctl.flight.feed import snapshot_feed
     from swarmctl.link.clock import ScaledClock
     from swarmctl.link.network import Network
     from swarmctl.telemetry.session import FlightTelemetry
@@ -204,23 +208,22 @@ async def fly(
                 console.refused(cmd, str(err), clock.now())
 
     async def snapshots(telemetry: FlightTelemetry) -> None:
-        period = 1.0 / (_SNAPSHOT_HZ if console is None else max(_SNAPSHOT_HZ, _CONSOLE_HZ))
-        # sleep to half a control tick before the next snapshot is due, then take it after that
-        # tick: one snapshot per period (sleeping the whole period, then waiting for a tick,
-        # gave 10 Hz snapshots only every third 20 Hz tick)
-        pause = max(0.0, period - 0.5 * flight.loop.period_s)
-        while True:
-            # right after a control tick: the snapshot's milliseconds then delay no tick
-            await flight.loop.after_next_tick(_TICK_WAIT_S)
-            snapshot = flight.snapshot()
-            telemetry.update(snapshot)
+        def on_frame(snapshot: SwarmSnapshot | None) -> None:
+            if snapshot is not None:
+                telemetry.update(snapshot)
             commands = telemetry.commands()
             if console is not None:
-                console.update(snapshot)
+                if snapshot is not None:
+                    console.update(snapshot)
+                else:
+                    console.motion()
                 commands += console.commands()
             for cmd in commands:
                 on_command(cmd)
-            await clock.sleep(pause)
+
+        await snapshot_feed(flight, on_frame, snapshot_hz=_SNAPSHOT_HZ,
+                            frame_hz=None if console is None else _CONSOLE_HZ,
+                            tick_wait_s=_TICK_WAIT_S)
 
     if console is not None:
         for warning in console.warnings:

@@ -73,12 +73,20 @@ class LiveConsole:
         await self.server.close()
 
     def update(self, snapshot: SwarmSnapshot) -> None:
-        """Each snapshot period (the flight's telemetry task): the snapshot, new problems."""
+        """Each snapshot (the flight's snapshot feed, 4 Hz): the snapshot, new problems."""
         problems = self.flight.network.problems
         for text in problems[self._problems_seen:]:
             self.server.event(snapshot.time_s, text, "warning")
         self._problems_seen = len(problems)
         self.server.offer(snapshot)
+
+    def motion(self) -> None:
+        """A frame between snapshots: every vehicle's position and velocity from the newest
+        control tick (two array copies; no per-vehicle work on the flight's side)."""
+        rec = self.flight.loop.last_record
+        if rec is not None:
+            self.server.offer_motion(self.flight.clock.now(), rec.position_ned_m,
+                                     rec.velocity_ned_m_s)
 
     def commands(self) -> list[OperatorCommand]:
         out: list[OperatorCommand] = []
@@ -99,7 +107,7 @@ class LiveConsole:
         self.server.event(self.flight.clock.now(), f"{fv.spec.id}: {t.before} -> {t.after}{why}", level)
 
     def _extras(self) -> dict[str, Any]:
-        """The target and the sensed obstacle points, when a snapshot is kept (10 Hz at most)."""
+        """The target and the sensed obstacle points, when a snapshot is kept (4 Hz in swarmctl fly)."""
         rec = self.flight.loop.last_record
         if rec is None:
             return {}

@@ -1,4 +1,4 @@
-"""The console's messages: ``hello`` (the map's fixed layers), ``snapshot``, ``event``.
+"""The console's messages: ``hello`` (the map's fixed layers), ``snapshot``, ``motion``, ``event``.
 
 Pure functions from the mission and :class:`~swarmctl.state.SwarmSnapshot` to plain
 JSON-ready dicts, as docs/console.md specifies them. Positions are NED metres about the
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,9 +21,12 @@ from swarmctl.telemetry.jsonsafe import dumps
 
 __all__ = [
     "AIRBORNE_PHASES",
+    "MOTION_VERSION",
     "event_message",
     "hello_message",
     "min_separation_m",
+    "motion_frame",
+    "read_motion_frame",
     "snapshot_head",
     "snapshot_message",
     "vehicle_entry",
@@ -207,3 +211,36 @@ def snapshot_head(
 
 def event_message(time_s: float, text: str, level: str = "info") -> dict[str, Any]:
     return {"type": "event", "time_s": round(time_s, 3), "level": level, "text": text}
+
+
+
+# A motion frame: a binary WebSocket message, little-endian. A 16-byte head (float64
+# time_s, uint32 vehicle count, uint32 MOTION_VERSION), then per vehicle in the order of
+# hello.vehicle_ids six float32: north, east, down (m), v_north, v_east, v_down (m/s).
+# NaN where a value is not known. docs/console.md, "Messages".
+MOTION_VERSION = 1
+_MOTION_HEAD = struct.Struct("<dII")
+
+
+def motion_frame(time_s: float, position_ned_m: Any, velocity_ned_m_s: Any) -> bytes:
+    """The frames between snapshots (about 6 kB and a few microseconds at 250 vehicles)."""
+    p = np.asarray(position_ned_m, dtype=float)
+    v = np.asarray(velocity_ned_m_s, dtype=float)
+    if p.ndim != 2 or p.shape[1] < 3 or v.shape != p.shape:
+        raise ValueError(f"positions {p.shape} and velocities {v.shape}: expected two (N, 3) arrays")
+    body = np.empty((len(p), 6), dtype="<f4")
+    body[:, :3] = p[:, :3]
+    body[:, 3:] = v[:, :3]
+    return _MOTION_HEAD.pack(float(time_s), len(p), MOTION_VERSION) + body.tobytes()
+
+
+def read_motion_frame(data: bytes) -> tuple[float, Any, Any]:
+    """(time_s, positions (N, 3), velocities (N, 3)) of a motion frame; ValueError if it is not one."""
+    if len(data) < _MOTION_HEAD.size:
+        raise ValueError(f"motion frame of {len(data)} bytes: shorter than its head")
+    time_s, n, version = _MOTION_HEAD.unpack_from(data)
+    if version != MOTION_VERSION or len(data) != _MOTION_HEAD.size + 24 * n:
+        raise ValueError(f"not a version {MOTION_VERSION} motion frame of {n} vehicles "
+                         f"({len(data)} bytes, version {version})")
+    body = np.frombuffer(data, dtype="<f4", offset=_MOTION_HEAD.size).reshape(n, 6)
+    return time_s, body[:, :3].astype(float), body[:, 3:].astype(float)

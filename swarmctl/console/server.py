@@ -1,12 +1,14 @@
 """The console's web server (aiohttp): the page, a WebSocket push, guarded commands.
 
-Never in the control path. :meth:`ConsoleServer.offer` is synchronous and O(1): it
-keeps at most one snapshot per ``1 / rate_hz`` of snapshot time, and only the newest
-one waits (a newer offer replaces it). A push task turns the snapshot into its
-message (:mod:`swarmctl.console.protocol`) and its JSON once, and hands the text to
-each page's own bounded queue, which drops its oldest message when that page reads
-slowly (counted in :attr:`ConsoleServer.stats`); no page can hold up another, the
-push task, or the flight. Without a page open, nothing is built at all.
+Never in the control path. :meth:`ConsoleServer.offer` (a snapshot, 4 Hz in ``swarmctl
+fly``) and :meth:`ConsoleServer.offer_motion` (the vehicles' positions and velocities
+between snapshots) are synchronous and O(1): together they keep at most one frame per
+``1 / rate_hz`` of flight time, and only the newest waits (a newer offer replaces it).
+A push task turns a snapshot into its message (:mod:`swarmctl.console.protocol`) and
+its JSON once (a motion frame is a few kilobytes of binary, built in microseconds),
+and hands it to each page's own bounded queue, which drops its oldest message when
+that page reads slowly (counted in :attr:`ConsoleServer.stats`); no page can hold up
+another, the push task, or the flight. Without a page open, nothing is built at all.
 
 Commands (``POST /api/command``) carry the token in ``Authorization: Bearer <token>``;
 the body is an MQTT command's payload, parsed by the same code
@@ -36,8 +38,15 @@ from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
-from swarmctl.console.protocol import event_message, snapshot_head, snapshot_message, vehicle_json
+from swarmctl.console.protocol import (
+    event_message,
+    motion_frame,
+    snapshot_head,
+    snapshot_message,
+    vehicle_json,
+)
 from swarmctl.errors import UserError
+from swarmctl.rate import RateSchedule
 from swarmctl.state import SwarmSnapshot
 from swarmctl.telemetry.commands import (
     MAX_JSON_DEPTH,
@@ -68,6 +77,7 @@ class ConsoleStats:
     accepted: int = 0     # kept by the rate limit
     replaced: int = 0     # accepted, then replaced by a newer one before the push task took it
     pushed: int = 0       # snapshot messages built and handed to the pages
+    motion_pushed: int = 0  # motion frames (the positions between snapshots) handed to the pages
     dropped: int = 0      # messages a slow page never got (its queue full: drop-oldest)
     pages: int = 0        # WebSocket pages connected now
     refused_pages: int = 0
@@ -114,6 +124,7 @@ class _Page:
         self.ws = ws
         self.stats = stats
         self.snapshot: str | None = None  # only the newest waits: an older one is dropped
+        self.motion: bytes | None = None  # the newest motion frame after that snapshot
         self.events: deque[str] = deque()
         self.ready = asyncio.Event()
 
@@ -121,6 +132,13 @@ class _Page:
         if self.snapshot is not None:
             self.stats.dropped += 1
         self.snapshot = text
+        self.motion = None  # older than the snapshot, which has every position too
+        self.ready.set()
+
+    def put_motion(self, frame: bytes) -> None:
+        if self.motion is not None:
+            self.stats.dropped += 1
+        self.motion = frame
         self.ready.set()
 
     def put_event(self, text: str) -> None:
@@ -138,7 +156,10 @@ class _Page:
             if self.snapshot is not None:
                 text, self.snapshot = self.snapshot, None
                 await self.ws.send_str(text)
-            if not self.events and self.snapshot is None:
+            elif self.motion is not None:
+                frame, self.motion = self.motion, None
+                await self.ws.send_bytes(frame)
+            if not self.events and self.snapshot is None and self.motion is None:
                 await self.ready.wait()
 
 
@@ -182,9 +203,9 @@ class ConsoleServer:
         self._extras = extras
         self._clock = clock
         self._latest: SwarmSnapshot | None = None
-        self._period_s = 1.0 / rate_hz
-        self._due_s: float | None = None  # when the next snapshot is due (snapshot time)
-        self._pending: tuple[SwarmSnapshot, dict[str, Any]] | None = None
+        self._schedule = RateSchedule(1.0 / rate_hz)  # snapshots and motion frames together
+        self._full_owed = False  # a snapshot came too early for the schedule: the next frame is one
+        self._pending: tuple[SwarmSnapshot, dict[str, Any]] | bytes | None = None
         self._wakeup = asyncio.Event()
         self._pages: set[_Page] = set()
         self._hello_text = dumps(hello)
@@ -195,25 +216,41 @@ class ConsoleServer:
 
     # --- the flight's side: never blocks ------------------------------------------------------
     def offer(self, snapshot: SwarmSnapshot) -> bool:
-        """Keep ``snapshot`` for the pages if one is due; True if it was kept."""
+        """Keep ``snapshot`` for the pages if a frame is due; True if it was kept."""
         self.stats.offered += 1
         self._latest = snapshot  # for GET /api/state
         if not self._pages:
             return False  # nobody is looking: nothing to build
-        # on a schedule of one per period, a snapshot up to 10 % early kept: snapshots taken
-        # after control ticks (whose start times jitter) then keep the full rate, and the
-        # rate over any stretch stays at most rate_hz (the schedule advances a period per keep)
-        t, due = snapshot.time_s, self._due_s
-        if due is not None and t < due - 0.1 * self._period_s:
+        if not self._schedule.keep(snapshot.time_s):
+            self._full_owed = True  # the next frame due sends this one (the table's figures)
             return False
-        self._due_s = t + self._period_s if due is None else max(due + self._period_s,
-                                                                 t + 0.9 * self._period_s)
+        self._keep_full(snapshot)
+        return True
+
+    def offer_motion(self, time_s: float, position_ned_m: Any, velocity_ned_m_s: Any) -> bool:
+        """Keep a motion frame (positions and velocities, ``hello.vehicle_ids`` order) if a frame
+        is due; True if kept. A snapshot the schedule refused goes instead."""
+        if not self._pages or isinstance(self._pending, tuple):
+            return False  # nobody looking, or a snapshot not yet taken (it has the positions)
+        if not self._schedule.keep(time_s):
+            return False
+        if self._full_owed and self._latest is not None:
+            self._keep_full(self._latest)
+            return True
+        self.stats.accepted += 1
+        if self._pending is not None:
+            self.stats.replaced += 1
+        self._pending = motion_frame(time_s, position_ned_m, velocity_ned_m_s)
+        self._wakeup.set()
+        return True
+
+    def _keep_full(self, snapshot: SwarmSnapshot) -> None:
+        self._full_owed = False
         self.stats.accepted += 1
         if self._pending is not None:
             self.stats.replaced += 1
         self._pending = (snapshot, self._extras() if self._extras is not None else {})
         self._wakeup.set()
-        return True
 
     def event(self, time_s: float, text: str, level: str = "info") -> None:
         """An event-log line for every page (and for pages that open later)."""
@@ -285,6 +322,11 @@ class ConsoleServer:
             self._wakeup.clear()
             pending, self._pending = self._pending, None
             if pending is None or not self._pages:
+                continue
+            if isinstance(pending, bytes):
+                self.stats.motion_pushed += 1
+                for page in list(self._pages):
+                    page.put_motion(pending)
                 continue
             snap, extras = pending
             body = await self._encode(snap, extras)

@@ -1,4 +1,5 @@
-"""A live console without a flight: the real ConsoleServer fed synthetic snapshots at 10 Hz.
+"""A live console without a flight: the real ConsoleServer fed synthetic frames at 10 Hz as
+``swarmctl fly --web`` feeds it (a snapshot in two frames of five, 4 Hz; motion frames between).
 
 For the browser tests of the page at 250 vehicles, tiles and reconnection
 (tests/console/test_page.py), and for bench/bench_console_page.py.
@@ -36,7 +37,7 @@ def synthetic_snapshot(t: float, ids: list[str]) -> SwarmSnapshot:
 
 
 class ThreadedConsole:
-    """A live ConsoleServer fed synthetic snapshots at 10 Hz, on its own event loop in a thread
+    """A live ConsoleServer fed synthetic frames at 10 Hz, on its own event loop in a thread
     (the browser, Playwright's sync API, keeps the test's thread). ``stop()`` and ``start()``
     again serve on the same port with the same token: a server that went away and came back."""
 
@@ -62,8 +63,15 @@ class ThreadedConsole:
         return server.url_with_token
 
     async def _feed(self) -> None:
+        k = 0
         while self.server is not None:
-            self.server.offer(synthetic_snapshot(self.t, self.ids))
+            snap = synthetic_snapshot(self.t, self.ids)
+            if k % 5 in (0, 2):
+                self.server.offer(snap)
+            else:
+                self.server.offer_motion(snap.time_s, [v.position_ned_m for v in snap.vehicles],
+                                         [v.velocity_ned_m_s for v in snap.vehicles])
+            k += 1
             self.t += 0.1
             await asyncio.sleep(0.1)
 

@@ -78,7 +78,7 @@ def _sample(cp: ConsolePage) -> dict[str, Any]:
     sample: dict[str, Any] = cp.js("""() => new Promise((resolve) => requestAnimationFrame(() => {
         const c = window.swarmConsole, out = {};
         for (const [id, v] of Object.entries(c.vehicles)) out[id] = {...v, screen: c.screen(id)};
-        resolve({vehicles: out, scale: c.scale, wall: performance.now()});
+        resolve({vehicles: out, scale: c.scale, wall: performance.now(), frame: c.lastFrame});
     }))""")
     return sample
 
@@ -172,20 +172,28 @@ def test_page_positions_follow_the_sitl_truth(live_flight: LiveFlight, operator_
     page_now = float(cp.js("() => performance.now()"))
     offset = (before + time.monotonic()) / 2 - page_now / 1000.0
 
+    kinds: list[str] = []
+
     def sample() -> tuple[float, dict[str, Any], float]:
         s = _sample(cp)
+        kinds.append(str(s["frame"]))
         return offset + float(s["wall"]) / 1000.0, s["vehicles"], float(s["scale"])
 
+    counts0 = cp.js("() => [window.swarmConsole.snapshots, window.swarmConsole.motions]")
     first_at, first, scale = sample()
     # 1. The page's north/east is the truth of the same moment within a metre (the page lags by
-    #    its 10 Hz snapshots and the truth log's 10 Hz records), and lies on the truth's track.
-    for _ in range(4):
+    #    its 10 Hz frames and the truth log's 10 Hz records), and lies on the truth's track:
+    #    drawn from a snapshot (4 Hz) or from a motion frame between them; both are sampled.
+    for k in range(12):
+        if k >= 4 and kinds.count("motion") >= 2 and kinds.count("snapshot") >= 1:
+            break
         at, vehicles, _ = sample()
         ne = {vid: (v["north_m"], v["east_m"]) for vid, v in vehicles.items()}
         for vid, (now_m, track_m) in _against_truth(live_flight, at, ne).items():
             assert now_m < 1.0, (vid, now_m, track_m)
             assert track_m < 0.5, (vid, now_m, track_m)
-        time.sleep(0.5)
+        time.sleep(0.53)
+    assert kinds.count("motion") >= 2 and kinds.count("snapshot") >= 1, kinds
     # 2. Over a few seconds the vehicles move on the page as in the truth, and on the canvas in
     #    the same direction (north up, east right) by the map's scale.
     time.sleep(max(0.0, first_at + 3.0 - time.monotonic()))
@@ -208,6 +216,10 @@ def test_page_positions_follow_the_sitl_truth(live_flight: LiveFlight, operator_
             cos = (dn_s * dn_t + de_s * de_t) / (math.hypot(dn_s, de_s) * travelled)
             assert cos > 0.9, (vid, (dn_s, de_s), (dn_t, de_t))
     assert moved >= 3, "the swarm hardly moved in 3 s of flocking"
+    # 3. Frames at 10 Hz: snapshots at 4 Hz and motion frames between them (over 3 s and more)
+    snapshots, motions = (b - a for a, b in zip(counts0, cp.js(
+        "() => [window.swarmConsole.snapshots, window.swarmConsole.motions]"), strict=True))
+    assert snapshots >= 8 and motions >= 5, (snapshots, motions)
     assert cp.errors == []
 
 
@@ -414,15 +426,16 @@ def test_page_stays_smooth_with_250_vehicles(browser: Browser, large_console: st
         wait_for(lambda: last_row.locator('td[data-field="phase"]').text_content() == "flocking", 5,
                  "the last row filled once in view")
         # the map draws only on news (snapshots, pan, zoom): frame gaps say whether the page keeps up
-        snapshots_before = cp.js("() => window.swarmConsole.snapshots")
+        frames_js = "() => window.swarmConsole.snapshots + window.swarmConsole.motions"
+        frames_before = cp.js(frames_js)
         gaps = cp.js("""() => new Promise((resolve) => {
             const gaps = []; let last = performance.now();
             const step = (now) => { gaps.push(now - last); last = now;
                 if (gaps.length < 180) requestAnimationFrame(step); else resolve(gaps); };
             requestAnimationFrame(step);
         })""")
-        received = cp.js("() => window.swarmConsole.snapshots") - snapshots_before
-        # the page keeps taking 250-vehicle snapshots while it animates, and draws them
+        received = cp.js(frames_js) - frames_before
+        # the page keeps taking 250-vehicle frames while it animates, and draws them
         # (how fast it draws is a benchmark's figure: bench/bench_console_page.py)
         assert len(gaps) == 180 and received >= 5, (len(gaps), received)
         perf = cp.js("() => window.swarmConsole.perf")

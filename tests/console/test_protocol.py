@@ -1,4 +1,5 @@
-"""protocol.vehicle_json: the fast text of a vehicle entry parses to exactly vehicle_entry."""
+"""protocol.vehicle_json: the fast text of a vehicle entry parses to exactly vehicle_entry;
+the binary motion frame round-trips."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ import json
 import math
 
 import numpy as np
+import pytest
 
-from swarmctl.console.protocol import vehicle_entry, vehicle_json
+from swarmctl.console.protocol import motion_frame, read_motion_frame, vehicle_entry, vehicle_json
 from swarmctl.state import VehicleSnapshot
 from swarmctl.telemetry.jsonsafe import dumps
 
@@ -51,3 +53,23 @@ def test_vehicle_json_escapes_strings_and_writes_null_for_non_finite_numbers() -
         assert "NaN" not in text and "Infinity" not in text
         assert got["position_ned_m"][1] is None and got["rtt_s"] is None
         assert got == json.loads(dumps(vehicle_entry(w)))
+
+
+def test_a_motion_frame_round_trips_and_a_foreign_one_is_refused() -> None:
+    rng = np.random.default_rng(7)
+    pos = rng.normal(0.0, 300.0, (250, 3))
+    vel = rng.normal(0.0, 3.0, (250, 3))
+    pos[17] = np.nan  # a vehicle not heard yet
+    frame = motion_frame(12.25, pos, vel)
+    assert len(frame) == 16 + 24 * 250  # the head and six float32 per vehicle
+    t, p, v = read_motion_frame(frame)
+    assert t == 12.25
+    np.testing.assert_allclose(p, pos, rtol=1e-6, atol=1e-4)  # float32: 0.1 mm at 1 km
+    np.testing.assert_allclose(v, vel, rtol=1e-6, atol=1e-6)
+    assert np.isnan(p[17]).all() and np.isfinite(np.delete(p, 17, axis=0)).all()
+    assert read_motion_frame(motion_frame(0.0, np.zeros((0, 3)), np.zeros((0, 3))))[1].shape == (0, 3)
+    with pytest.raises(ValueError, match="expected two"):
+        motion_frame(0.0, pos, vel[:10])
+    for bad in (frame[:10], frame[:-4], frame[:12] + b"\x02\x00\x00\x00" + frame[16:]):
+        with pytest.raises(ValueError, match="motion frame"):
+            read_motion_frame(bad)

@@ -13,7 +13,7 @@ import aiohttp
 import numpy as np
 import pytest
 
-from swarmctl.console.protocol import min_separation_m, snapshot_message
+from swarmctl.console.protocol import min_separation_m, read_motion_frame, snapshot_message
 from swarmctl.console.server import ConsoleServer, content_security_policy, parse_bind
 from swarmctl.errors import UserError
 from swarmctl.state import SwarmSnapshot, VehicleSnapshot
@@ -137,6 +137,72 @@ async def test_snapshots_after_jittery_ticks_keep_the_rate_and_never_exceed_it()
     kept = [t for t in fast if srv2.offer(_snapshot(t))]
     assert 99 <= len(kept) <= 101
     assert all(len([t for t in kept if a <= t < a + 1.0]) <= 11 for a in np.arange(0.0, 9.0, 0.25))
+
+
+async def _open_page(srv: ConsoleServer, s: aiohttp.ClientSession) -> aiohttp.ClientWebSocketResponse:
+    ws = await s.ws_connect(srv.url + "ws")
+    assert json.loads((await ws.receive(timeout=5)).data)["type"] == "hello"
+    for _ in range(200):  # registered once the handler sent the hello
+        if srv.stats.pages:
+            break
+        await asyncio.sleep(0.01)
+    return ws
+
+
+async def test_motion_frames_between_snapshots_reach_the_page_in_order_as_binary() -> None:
+    srv = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=10.0)
+    await srv.start()
+    try:
+        async with aiohttp.ClientSession() as s:
+            ws = await _open_page(srv, s)
+            pos = np.array([[1.0, 2.0, -10.0], [6.0, 2.0, -10.0], [11.0, np.nan, -10.0]])
+            vel = np.array([[1.0, 0.0, 0.0]] * 3)
+            assert srv.offer(_snapshot(0.0))
+            got: list[Any] = [json.loads((await ws.receive(timeout=5)).data)]
+            for t, p in ((0.1, pos), (0.2, pos + 1.0)):
+                assert srv.offer_motion(t, p, vel)
+                got.append((await ws.receive(timeout=5)).data)
+            assert got[0]["type"] == "snapshot"
+            assert all(isinstance(m, bytes) for m in got[1:])  # binary frames, not JSON text
+            (t1, p1, v1), (t2, p2, _) = (read_motion_frame(m) for m in got[1:])
+            assert (t1, t2) == (0.1, 0.2)
+            np.testing.assert_allclose(p1, pos, rtol=1e-6)  # float32 on the wire; NaN kept
+            np.testing.assert_allclose(p2, pos + 1.0, rtol=1e-6)
+            np.testing.assert_allclose(v1, vel)
+            assert srv.stats.motion_pushed == 2 and srv.stats.pushed == 1
+            # a snapshot is the page's last_snapshot: a page opening later starts from it
+            assert json.loads(srv.last_snapshot_json or "null")["time_s"] == 0.0
+            await ws.close()
+    finally:
+        await srv.close()
+
+
+async def test_motion_frames_keep_the_rate_and_never_displace_a_snapshot() -> None:
+    srv = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=10.0)
+    srv._pages.add(object())  # type: ignore[arg-type]  # someone is looking (no push task runs)
+    zeros = np.zeros((3, 3))
+    # snapshots at 4 Hz, motion frames every 20 Hz tick: 10 frames a second in all
+    kept = []
+    for k in range(200):
+        t = 0.05 * k
+        if k % 5 == 0:
+            kept.append(("snapshot", t, srv.offer(_snapshot(t))))
+        else:
+            kept.append(("motion", t, srv.offer_motion(t, zeros, zeros)))
+        srv._pending = None  # the push task took it
+    frames = [t for _kind, t, ok in kept if ok]
+    assert 99 <= len(frames) <= 101  # 10 Hz over 10 s, whatever the mix
+    # a snapshot the schedule refused is owed: the next frame kept is that snapshot, not motion
+    srv3 = ConsoleServer(HELLO, token=TOKEN, port=0, rate_hz=10.0)
+    srv3._pages.add(object())  # type: ignore[arg-type]
+    assert srv3.offer_motion(0.0, zeros, zeros)
+    srv3._pending = None
+    assert not srv3.offer(_snapshot(0.03))  # too early
+    assert srv3.offer_motion(0.1, zeros, zeros)
+    assert isinstance(srv3._pending, tuple) and srv3._pending[0].time_s == 0.03
+    # and a kept snapshot not yet taken by the push task is not replaced by a motion frame
+    assert not srv3.offer_motion(0.2, zeros, zeros)
+    assert isinstance(srv3._pending, tuple)
 
 
 async def test_a_page_that_does_not_read_costs_only_dropped_snapshots() -> None:

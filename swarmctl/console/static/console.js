@@ -19,6 +19,9 @@ const state = {
   trails: new Map(), // id -> Trail (live)
   snapshot: null,
   snapshots: 0,
+  motions: 0,
+  frameTime: null, // time_s of the newest snapshot or motion frame (live)
+  lastFrame: null, // "snapshot" or "motion": which the page drew last (live)
   connected: false,
   token: takeToken(),
   tokenRefused: false,
@@ -66,7 +69,9 @@ Object.defineProperty(window, "swarmConsole", {
     get connected() { return state.connected; },
     get readOnly() { return !authorised(); },
     get snapshots() { return state.snapshots; },
-    get time_s() { return state.player ? state.player.t : state.snapshot ? state.snapshot.time_s : null; },
+    get motions() { return state.motions; },
+    get lastFrame() { return state.lastFrame; },
+    get time_s() { return state.player ? state.player.t : state.frameTime; },
     get frame() { return state.player ? state.player.k + 1 : state.snapshots; },
     get frames() { return state.player ? state.player.T : null; },
     get playing() { return state.player ? state.player.playing : false; },
@@ -317,6 +322,8 @@ const trailSeconds = () => Number($("trail").value);
 function applySnapshot(s) {
   state.snapshot = s;
   state.snapshots += 1;
+  state.frameTime = s.time_s;
+  state.lastFrame = "snapshot";
   const firstVehicles = state.vehicles.size === 0;
   for (const v of s.vehicles) {
     const p = v.position_ned_m || [NaN, NaN, NaN];
@@ -331,6 +338,45 @@ function applySnapshot(s) {
   state.mapDirty = true;
 }
 
+// A motion frame (binary, between snapshots; docs/console.md): a 16-byte head, float64
+// time_s, uint32 count, uint32 version; then per vehicle, in hello.vehicle_ids order, six
+// float32: north, east, down (m), v_north, v_east, v_down (m/s); NaN where unknown.
+const MOTION_VERSION = 1;
+const MOVING_M_S = 0.2; // below this ground speed a vehicle has no heading (as the server)
+
+function applyMotion(buf) {
+  if (buf.byteLength < 16 || state.vehicles.size === 0) return; // a snapshot brings the rest first
+  const head = new DataView(buf, 0, 16);
+  const time = head.getFloat64(0, true), n = head.getUint32(8, true);
+  if (head.getUint32(12, true) !== MOTION_VERSION || buf.byteLength !== 16 + 24 * n) return;
+  const body = new Float32Array(buf, 16, 6 * n);
+  for (let i = 0; i < n && i < state.ids.length; i += 1) {
+    const v = state.vehicles.get(state.ids[i]);
+    if (!v) continue;
+    const k = 6 * i, north = body[k], east = body[k + 1], down = body[k + 2];
+    const vn = body[k + 3], ve = body[k + 4], vd = body[k + 5];
+    if (Number.isFinite(north) && Number.isFinite(east) && Number.isFinite(down)) {
+      v.position_ned_m = [north, east, down];
+      v.north_m = north;
+      v.east_m = east;
+      v.altitude_m = -down;
+      const trail = state.trails.get(state.ids[i]);
+      if (trail && Number.isFinite(time)) trail.push(time, north, east);
+    }
+    if (Number.isFinite(vn) && Number.isFinite(ve) && Number.isFinite(vd)) {
+      v.velocity_ned_m_s = [vn, ve, vd];
+      v.speed_m_s = Math.hypot(vn, ve, vd);
+      v.heading_deg = Math.hypot(vn, ve) < MOVING_M_S ? null
+        : Math.round(((Math.atan2(ve, vn) * 180) / Math.PI + 360) % 360 * 10) / 10;
+    }
+  }
+  state.motions += 1;
+  state.lastFrame = "motion";
+  if (Number.isFinite(time)) state.frameTime = time;
+  state.tableDirty = true;
+  state.mapDirty = true;
+}
+
 let ws = null;
 let backoffMs = 500;
 let lastMessage = 0;
@@ -339,6 +385,7 @@ function connect() {
   const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
   setStatus("connecting", "connecting…");
   try { ws = new WebSocket(url); } catch (err) { scheduleReconnect(); return; }
+  ws.binaryType = "arraybuffer";
   ws.addEventListener("open", () => {
     state.connected = true;
     backoffMs = 500;
@@ -348,6 +395,7 @@ function connect() {
   });
   ws.addEventListener("message", (ev) => {
     lastMessage = performance.now();
+    if (ev.data instanceof ArrayBuffer) { applyMotion(ev.data); return; }
     let msg;
     try { msg = JSON.parse(ev.data); } catch { return; }
     if (msg.type === "hello") applyHello(msg);
@@ -459,7 +507,7 @@ function scene() {
     };
   }
   const s = state.snapshot;
-  const now = s ? s.time_s : 0;
+  const now = state.frameTime ?? 0;
   return {
     vehicles,
     target_ne_m: s ? s.target_ne_m : null,
