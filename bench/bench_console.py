@@ -1,9 +1,11 @@
 """Benchmark: what the web console costs the control loop, 250 SITL vehicles at 20 Hz.
 
 One flight (the bundled SITL as its own process, real time, as bench_fly flies it), then
-alternating windows of ``--window`` seconds of flocking: console closed (no page, no
-snapshot task: the controller as ``swarmctl fly`` runs without ``--web``) and console open
-(the server, snapshots at 10 Hz as ``swarmctl fly --web`` takes them, and a client). The
+alternating windows of ``--window`` seconds of flocking: console closed (the controller as
+``swarmctl fly`` runs without ``--web``: its snapshot feed, 4 Hz snapshots for MQTT and the
+view, nothing else) and console open (the same feed as ``swarmctl fly --web`` runs it:
+4 Hz snapshots and motion frames between them, 10 Hz in all, the server and a client;
+``--full-frames``: a full snapshot in every frame, as before motion frames). The
 client (``--client``): ``chromium``, one headless Debian Chromium started before the first
 window, with a tab on the console in each open window (drawing every snapshot);
 ``websocket``, a process reading and parsing every message (the server's own cost);
@@ -44,18 +46,20 @@ import aiohttp
 import numpy as np
 
 from bench.bench_fly import bench_mission
+from swarmctl.commands.fly import _CONSOLE_HZ, _SNAPSHOT_HZ  # swarmctl fly's rates
 from swarmctl.console.live import LiveConsole
 from swarmctl.flight import Flight
+from swarmctl.flight.feed import snapshot_feed
 from swarmctl.flight.sitl import SitlProcess, sitl_config
 from swarmctl.link.clock import WallClock
 from swarmctl.link.network import Network
+from swarmctl.state import SwarmSnapshot
 from tests.system.harness import free_port_block
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--remote-debugging-port=0", "--window-size=1400,900"]
-_CONSOLE_HZ = 10.0
 
 
 # The other client: a process that reads the WebSocket and parses every message (what a
@@ -66,7 +70,10 @@ import aiohttp
 async def main():
     async with aiohttp.ClientSession() as s, s.ws_connect(sys.argv[1]) as ws:
         async for msg in ws:
-            json.loads(msg.data)
+            if msg.type == aiohttp.WSMsgType.BINARY:  # a motion frame: numbers, as the page reads them
+                memoryview(msg.data).cast("B")
+            else:
+                json.loads(msg.data)
 asyncio.run(main())
 """
 
@@ -195,7 +202,7 @@ async def _stop(proc: asyncio.subprocess.Process) -> None:
         await proc.wait()
 
 
-async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: bool = True,
+async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_frames: bool = False,
                   client: str = "chromium", nice: int = 0, idle: bool = False,
                   cpus: str | None = None, settle_s: float = 3.0) -> dict[str, Any]:
     base = free_port_block(n)
@@ -236,6 +243,7 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
 
             async def window(open_: bool) -> dict[str, Any]:
                 k0, pushed0 = len(timing.jitter_s), console.server.stats.pushed
+                motion0 = console.server.stats.motion_pushed
                 gc_ms.clear()
                 gc_full.clear()
                 cpu0, wall0, wait0 = time.process_time(), time.monotonic(), _runqueue_wait_s()
@@ -265,24 +273,40 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
                         "gc_full_max_ms": max(gc_full, default=0.0),
                         "gc_tracked_objects": len(gc.get_objects()),
                         "pushed": console.server.stats.pushed - pushed0,
+                        "motion_pushed": console.server.stats.motion_pushed - motion0,
                         "pages": console.server.stats.pages}
 
-            async def snapshots() -> None:  # as swarmctl fly --web takes them (commands/fly.py)
-                period = 1.0 / _CONSOLE_HZ
-                pause = period - 0.5 * flight.loop.period_s if aligned else period
-                while True:
-                    if aligned:
-                        await flight.loop.after_next_tick()
-                    console.update(flight.snapshot())
-                    await asyncio.sleep(pause)
+            def on_frame(snapshot: SwarmSnapshot | None) -> None:  # as swarmctl fly --web
+                if snapshot is not None:
+                    console.update(snapshot)
+                else:
+                    console.motion()
+
+            async def snapshots(web: bool) -> None:  # swarmctl fly's feed (commands/fly.py)
+                if not web:  # without --web: the snapshots MQTT and the view get, nothing else
+                    await snapshot_feed(flight, lambda s: None, snapshot_hz=_SNAPSHOT_HZ)
+                elif full_frames:  # what --web did before motion frames: a snapshot every frame
+                    await snapshot_feed(flight, on_frame, snapshot_hz=_CONSOLE_HZ)
+                else:
+                    await snapshot_feed(flight, on_frame, snapshot_hz=_SNAPSHOT_HZ,
+                                        frame_hz=_CONSOLE_HZ)
 
             browser = Client(client, Path(tmp) / "profile", nice, idle, cpus)
             print(f"  flocking; starting the {client} client", flush=True)
             await browser.start()
+            feeder = asyncio.create_task(snapshots(False))
+
+            async def swap(web: bool) -> asyncio.Task[None]:
+                feeder.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await feeder
+                return asyncio.create_task(snapshots(web))
+
             await asyncio.sleep(settle_s)  # the browser's start-up is over
             for _ in range(pairs):
                 windows.append(await window(False))
-                feeder = asyncio.create_task(snapshots()) if client != "burn" else None
+                if client != "burn":  # burn: no console in either window
+                    feeder = await swap(True)
                 print("  opening the console", flush=True)
                 await browser.open(url)
                 for _ in range(200):  # the page connects (a few hundred ms) before measuring
@@ -294,10 +318,8 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
                 await asyncio.sleep(settle_s)  # its first load and draws are over
                 windows.append(await window(True))
                 await browser.close()
-                if feeder is not None:
-                    feeder.cancel()
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await feeder
+                if client != "burn":
+                    feeder = await swap(False)
                 await asyncio.sleep(settle_s)  # the page is gone
                 shut, up = windows[-2], windows[-1]
                 print(f"  pair {len(windows) // 2}: closed p95/p99 {shut['jitter_p95_ms']:.2f}/"
@@ -309,8 +331,10 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
                       f"{up['gc_max_ms']:.1f} ms, n {shut['gc_count']} / {up['gc_count']} "
                       f"(full {shut['gc_full_count']} / {up['gc_full_count']}, tracked "
                       f"{up['gc_tracked_objects']}) "
-                      f"({up['pushed']} snapshots pushed, {up['pages']} page)", flush=True)
+                      f"({up['pushed']} snapshots and {up['motion_pushed']} motion frames pushed, "
+                      f"{up['pages']} page)", flush=True)
             windows.append(await window(False))
+            feeder.cancel()
             await browser.stop()
             flight.request_stop("hold", reason="benchmark done")
             await asyncio.wait_for(task, 120.0)
@@ -332,7 +356,7 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, aligned: 
         b = [pooled[True][i] for i in rng.integers(0, len(pooled[True]), len(pooled[True]))]
         boot.append(np.percentile(np.concatenate(b), 99) - np.percentile(np.concatenate(a), 99))
     lo, hi = (float(x) for x in np.percentile(boot, [5, 95]))
-    return {"vehicles": n, "aligned": aligned, "client": client, "nice": nice, "sched_idle": idle,
+    return {"vehicles": n, "full_frames": full_frames, "client": client, "nice": nice, "sched_idle": idle,
             "client_cpus": cpus,
             "windows": windows,
             "pooled_p99_closed_ms": float(np.percentile(shut_all, 99)),
@@ -351,9 +375,9 @@ def main() -> None:
     p.add_argument("--pairs", type=int, default=4)
     p.add_argument("--window", type=float, default=10.0, help="seconds per window")
     p.add_argument("--rate", type=float, default=20.0, help="control rate, Hz")
-    p.add_argument("--unaligned", action="store_true",
-                   help="take snapshots on their own clock, not right after a control tick "
-                        "(what swarmctl fly did before ControlLoop.after_next_tick)")
+    p.add_argument("--full-frames", action="store_true",
+                   help="the console open: a full snapshot in every 10 Hz frame (what swarmctl fly "
+                        "--web sent before motion frames)")
     p.add_argument("--client", choices=("chromium", "websocket", "burn"), default="chromium",
                    help="the open console's client: a Chromium page, or a process reading the "
                         "WebSocket (the server's cost without a browser's drawing on these cores); "
@@ -368,7 +392,7 @@ def main() -> None:
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    r = asyncio.run(measure(args.vehicles, args.pairs, args.window, args.rate, not args.unaligned,
+    r = asyncio.run(measure(args.vehicles, args.pairs, args.window, args.rate, args.full_frames,
                            args.client, args.nice, args.sched_idle, args.client_cpus, args.settle))
     print(f"{args.vehicles} vehicles: jitter p99 median closed {r['closed_p99_median_ms']:.2f} ms, "
           f"open {r['open_p99_median_ms']:.2f} ms, change {r['change_p99_ms']:+.2f} ms; paired "

@@ -1,6 +1,7 @@
 """Benchmark: how smoothly the console page draws 250 vehicles, in Debian's headless Chromium.
 
-A console server (no flight: synthetic 250-vehicle snapshots at 10 Hz, as the browser
+A console server (no flight: synthetic 250-vehicle frames at 10 Hz, snapshots at 4 Hz and
+motion frames between as `swarmctl fly --web` sends them, as the browser
 test's) and a real page (Playwright driving /usr/bin/chromium). Per run, a new page,
 ``--frames`` animation frames: the frame gaps (median, p95), and the page's own timings
 of a map draw and a table update (their means). Figures are medians over ``--runs``.
