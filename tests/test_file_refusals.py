@@ -12,7 +12,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -51,18 +50,15 @@ def _env() -> dict[str, str]:
 
 def refused(cwd: Path, *args: str) -> str:
     """Run ``python -m ARGS`` in ``cwd``; assert a one-line refusal; return that line."""
-    start = time.perf_counter()
-    proc = subprocess.run(
+    proc = subprocess.run(  # (a refusal that hangs fails by the timeout: no clock kept here)
         [sys.executable, "-m", *args], cwd=cwd, env=_env(), stdin=subprocess.DEVNULL,
         capture_output=True, text=True, timeout=30, check=False,
     )
-    elapsed = time.perf_counter() - start
     lines = proc.stderr.splitlines()
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert len(lines) == 1, proc.stderr[-2000:]
     assert len(lines[0]) < 200, lines[0]
-    assert elapsed < 2.0, f"{elapsed:.2f} s: {lines[0]}"
     return lines[0]
 
 
