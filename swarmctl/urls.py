@@ -45,10 +45,8 @@ DEFAULT_SERIAL_BAUD = 57600
 
 _ALIASES = {"udp": "udpin", "tcpout": "tcp"}
 _LISTENING = ("udpin", "tcpin")
-_FORMS = (
-    "udpin://HOST:PORT, udp://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT, "
-    "tcpin://HOST:PORT or serial:///dev/DEVICE[:BAUD]"
-)
+# (short: the error line also names the file, the field and the URL)
+_FORMS = "udpin, udp, udpout, tcp or tcpin://HOST:PORT, or serial:///dev/DEVICE[:BAUD]"
 # HOST[:PORT] with HOST a bracketed IPv6 address or a name/IPv4 address without ':', '/',
 # brackets or blanks; the port is checked separately so the message can say what is wrong.
 _NETLOC = re.compile(r"(?:\[(?P<v6>[0-9A-Fa-f:.]+)\]|(?P<host>[^:/\[\]\s]*))(?::(?P<port>[^:]*))?")
