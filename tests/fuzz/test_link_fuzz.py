@@ -163,7 +163,12 @@ def network_state(net: Network, t: StubTransport) -> Any:
 
 
 def _holds_no_valid_frame(data: bytes, signing_key: bytes | None) -> bool:
-    return not any(m.get_srcSystem() not in (0, 255) for m in oracle(data, signing_key))
+    """No valid frame from a vehicle starts anywhere in ``data``. At every start byte: our
+    decoder resynchronises inside a packet whose CRC fails (swarmctl/link/codec.py), where
+    pymavlink's parser skips the packet's whole claimed length (``fe 00`` then a whole frame:
+    it loses the frame, which is there)."""
+    starts = [0, *(i for i, b in enumerate(data) if i and b in (0xFD, 0xFE))]
+    return not any(m.get_srcSystem() not in (0, 255) for i in starts for m in oracle(data[i:], signing_key))
 
 
 def _starts_like_a_frame(data: bytes) -> bool:
