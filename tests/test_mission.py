@@ -284,7 +284,7 @@ DELETE = object()
         ("vehicles[0].autopilot", "inav", "vehicles[0].autopilot", "'px4', 'ardupilot'"),
         ("flocking.scheme", "boids", "flocking.scheme", "'adaptive', 'conventional'"),
         # urls
-        ("vehicles[0].url", "http://x:1", "vehicles[0].url", "expected udpin://"),
+        ("vehicles[0].url", "http://x:1", "vehicles[0].url", "expected udpin, udp, udpout, tcp or tcpin://HOST:PORT"),
         ("vehicles[0].url", "udpin://127.0.0.1", "vehicles[0].url", "HOST:PORT"),
         ("vehicles[0].url", "udpin://127.0.0.1:70000", "vehicles[0].url", "1..65535"),
         ("vehicles[0].url", "udpout://:14550", "vehicles[0].url", "destination host"),
