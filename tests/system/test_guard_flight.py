@@ -74,7 +74,7 @@ async def test_500_ms_latency_with_200_ms_jitter_on_every_link_ends_with_no_coll
     assert sum(v.guard_interventions for v in report.vehicles) > 0
 
 
-@pytest.mark.long  # half a minute: scripts/long-tests.sh (CI keeps tests/test_guard.py and the fast fault matrix)
+@pytest.mark.long  # half a minute: scripts/long-tests.sh (CI: tests/test_guard.py, the fast fault matrix)
 async def test_correlated_gps_noise_of_1_5_m_raises_no_false_separation_conflict() -> None:
     # 90 s of flocking (the guard plans with 2 x 1.5 m each, so the flock is slow to spread)
     got = await _fly(Cell("gps1.5", gps_noise_m=1.5), min_separation_m=2.0, flock_timeout_s=90.0)
