@@ -366,7 +366,16 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_fram
             "open_p99_median_ms": statistics.median(opened),
             "change_p99_ms": statistics.median(opened) - statistics.median(closed),
             "paired_change_p99_ms": paired,
-            "paired_change_median_ms": statistics.median(paired)}
+            "paired_change_median_ms": statistics.median(paired),
+            "paired_change_median_ci90_ms": median_ci90(paired)}
+
+
+def median_ci90(values: list[float], resamples: int = 4000) -> list[float]:
+    """A 90 % bootstrap interval of the median of ``values`` (resampled with replacement)."""
+    rng = np.random.default_rng(1)
+    arr = np.asarray(values, dtype=float)
+    medians = np.median(arr[rng.integers(0, len(arr), (resamples, len(arr)))], axis=1)
+    return [float(x) for x in np.percentile(medians, [5, 95])]
 
 
 def main() -> None:
@@ -397,7 +406,9 @@ def main() -> None:
     print(f"{args.vehicles} vehicles: jitter p99 median closed {r['closed_p99_median_ms']:.2f} ms, "
           f"open {r['open_p99_median_ms']:.2f} ms, change {r['change_p99_ms']:+.2f} ms; paired "
           f"changes {', '.join(f'{x:+.2f}' for x in r['paired_change_p99_ms'])} "
-          f"(median {r['paired_change_median_ms']:+.2f} ms); pooled ticks p99 closed "
+          f"(median {r['paired_change_median_ms']:+.2f} ms, 90 % CI over pairs "
+          f"{r['paired_change_median_ci90_ms'][0]:+.2f} to {r['paired_change_median_ci90_ms'][1]:+.2f}); "
+          f"pooled ticks p99 closed "
           f"{r['pooled_p99_closed_ms']:.2f} ms, open {r['pooled_p99_open_ms']:.2f} ms, change "
           f"{r['pooled_change_p99_ms']:+.2f} ms (90 % CI over windows "
           f"{r['pooled_change_p99_ci90_ms'][0]:+.2f} to {r['pooled_change_p99_ci90_ms'][1]:+.2f})")
