@@ -53,7 +53,6 @@ from swarmctl.flight.feed import snapshot_feed
 from swarmctl.flight.sitl import SitlProcess, sitl_config
 from swarmctl.link.clock import WallClock
 from swarmctl.link.network import Network
-from swarmctl.state import SwarmSnapshot
 from tests.system.harness import free_port_block
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -276,19 +275,13 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_fram
                         "motion_pushed": console.server.stats.motion_pushed - motion0,
                         "pages": console.server.stats.pages}
 
-            def on_frame(snapshot: SwarmSnapshot | None) -> None:  # as swarmctl fly --web
-                if snapshot is not None:
-                    console.update(snapshot)
-                else:
-                    console.motion()
-
             async def snapshots(web: bool) -> None:  # swarmctl fly's feed (commands/fly.py)
                 if not web:  # without --web: the snapshots MQTT and the view get, nothing else
                     await snapshot_feed(flight, lambda s: None, snapshot_hz=_SNAPSHOT_HZ)
                 elif full_frames:  # what --web did before motion frames: a snapshot every frame
-                    await snapshot_feed(flight, on_frame, snapshot_hz=_CONSOLE_HZ)
+                    await snapshot_feed(flight, console.frame, snapshot_hz=_CONSOLE_HZ)
                 else:
-                    await snapshot_feed(flight, on_frame, snapshot_hz=_SNAPSHOT_HZ,
+                    await snapshot_feed(flight, console.frame, snapshot_hz=_SNAPSHOT_HZ,
                                         frame_hz=_CONSOLE_HZ)
 
             browser = Client(client, Path(tmp) / "profile", nice, idle, cpus)

@@ -213,10 +213,7 @@ async def fly(
                 telemetry.update(snapshot)
             commands = telemetry.commands()
             if console is not None:
-                if snapshot is not None:
-                    console.update(snapshot)
-                else:
-                    console.motion()
+                console.frame(snapshot)
                 commands += console.commands()
             for cmd in commands:
                 on_command(cmd)

@@ -80,6 +80,14 @@ class LiveConsole:
         self._problems_seen = len(problems)
         self.server.offer(snapshot)
 
+    def frame(self, snapshot: SwarmSnapshot | None) -> None:
+        """One frame of the flight's snapshot feed (swarmctl/flight/feed.py): the snapshot when
+        there is one, else the vehicles' motion."""
+        if snapshot is not None:
+            self.update(snapshot)
+        else:
+            self.motion()
+
     def motion(self) -> None:
         """A frame between snapshots: every vehicle's position and velocity from the newest
         control tick (two array copies; no per-vehicle work on the flight's side)."""
