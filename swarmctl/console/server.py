@@ -236,20 +236,20 @@ class ConsoleServer:
             return False
         if self._full_owed and self._latest is not None:
             self._keep_full(self._latest)
-            return True
-        self.stats.accepted += 1
-        if self._pending is not None:
-            self.stats.replaced += 1
-        self._pending = motion_frame(time_s, position_ned_m, velocity_ned_m_s)
-        self._wakeup.set()
+        else:
+            self._keep(motion_frame(time_s, position_ned_m, velocity_ned_m_s))
         return True
 
     def _keep_full(self, snapshot: SwarmSnapshot) -> None:
         self._full_owed = False
+        self._keep((snapshot, self._extras() if self._extras is not None else {}))
+
+    def _keep(self, frame: tuple[SwarmSnapshot, dict[str, Any]] | bytes) -> None:
+        """``frame`` waits for the push task, in place of any frame still waiting."""
         self.stats.accepted += 1
         if self._pending is not None:
             self.stats.replaced += 1
-        self._pending = (snapshot, self._extras() if self._extras is not None else {})
+        self._pending = frame
         self._wakeup.set()
 
     def event(self, time_s: float, text: str, level: str = "info") -> None:
