@@ -1,8 +1,9 @@
 """The console's messages: ``hello`` (the map's fixed layers), ``snapshot``, ``motion``, ``event``.
 
 Pure functions from the mission and :class:`~swarmctl.state.SwarmSnapshot` to plain
-JSON-ready dicts, as docs/console.md specifies them. Positions are NED metres about the
-mission origin; the page draws ``[north_m, east_m]`` north up.
+JSON-ready dicts (and the binary ``motion`` frame), as docs/console.md specifies them.
+Positions are NED metres about the mission origin; the page draws ``[north_m, east_m]``
+north up.
 """
 
 from __future__ import annotations
@@ -154,7 +155,7 @@ def vehicle_json(v: VehicleSnapshot) -> str:
     heading = _heading_deg(v)
     return _VEHICLE_FORMAT % (
         _json_string(v.vehicle_id), v.system_id, _json_string(v.phase), _json_string(v.mode),
-        _BOOL[bool(v.armed)], n, e, d, vn, ve, vd, math.sqrt(vn * vn + ve * ve + vd * vd), -d,
+        _BOOL[bool(v.armed)], n, e, d, vn, ve, vd, v.speed_m_s, -d,
         "null" if heading is None else repr(heading), quality,
         "null" if age is None else f"{age:.4f}", "null" if rtt is None else f"{rtt:.4f}",
         heartbeat, v.guard_interventions, v.neighbour_count, v.rejected,
@@ -213,11 +214,10 @@ def event_message(time_s: float, text: str, level: str = "info") -> dict[str, An
     return {"type": "event", "time_s": round(time_s, 3), "level": level, "text": text}
 
 
-
 # A motion frame: a binary WebSocket message, little-endian. A 16-byte head (float64
 # time_s, uint32 vehicle count, uint32 MOTION_VERSION), then per vehicle in the order of
 # hello.vehicle_ids six float32: north, east, down (m), v_north, v_east, v_down (m/s).
-# NaN where a value is not known. docs/console.md, "Messages".
+# NaN where a value is not known. docs/console.md, "motion".
 MOTION_VERSION = 1
 _MOTION_HEAD = struct.Struct("<dII")
 
