@@ -44,6 +44,7 @@ from urllib.parse import quote
 
 import aiohttp
 import numpy as np
+import psutil  # type: ignore[import-untyped]
 
 from bench.bench_fly import bench_mission
 from swarmctl.commands.fly import _CONSOLE_HZ, _SNAPSHOT_HZ  # swarmctl fly's rates
@@ -159,27 +160,19 @@ class Client:
 
 
 def _tree_cpu_s(root: int | None) -> float:
-    """CPU time (user + system) of a process and all its descendants now (Linux /proc)."""
+    """CPU time (user + system) of a process and all its descendants now (psutil)."""
     if root is None:
         return 0.0
-    tick = os.sysconf("SC_CLK_TCK")
-    children: dict[int, list[int]] = {}
-    cpu: dict[int, float] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        children.setdefault(int(fields[1]), []).append(int(entry.name))
-        cpu[int(entry.name)] = (int(fields[11]) + int(fields[12])) / tick
-    total, todo = 0.0, [root]
-    while todo:
-        pid = todo.pop()
-        total += cpu.get(pid, 0.0)
-        todo += children.get(pid, [])
+    try:
+        top = psutil.Process(root)
+        procs = [top, *top.children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return 0.0
+    total = 0.0
+    for proc in procs:
+        with contextlib.suppress(psutil.NoSuchProcess, psutil.AccessDenied):
+            times = proc.cpu_times()
+            total += times.user + times.system
     return total
 
 
