@@ -2,7 +2,8 @@
 
 Incoming packets are decoded per byte source, then routed by (system id, message
 id) through ``_HANDLERS``; a message type without a handler is ignored. The
-network also sends the ground station's 1 Hz heartbeat, numbers and signs
+network also sends the ground station's heartbeat (``heartbeat_hz``, 10 by default; a
+round over many links yields to the event loop every 16), numbers and signs
 outgoing packets (per destination: each peer of a listening link, or the one far
 end of any other link, has its own sequence numbers and signing link id, see
 :meth:`Network.link_of`), matches COMMAND_ACKs to outstanding commands (futures with
@@ -62,6 +63,7 @@ VELOCITY_TYPE_MASK = 0x0DC7
 # TIMESYNC requests: this often until a vehicle has answered a few (or ignored many), so an
 # estimate exists within a second of connecting; then every 1 / timesync_hz.
 _TIMESYNC_FAST_PERIOD_S = 0.1
+_HEARTBEAT_LINKS_PER_YIELD = 16  # links sent a HEARTBEAT between event-loop yields
 _TIMESYNC_FAST_ANSWERS = 8
 _TIMESYNC_FAST_REQUESTS = 30
 # Trust: a rejection is reported once per vehicle and reason (Network.problems), then logged
@@ -688,24 +690,43 @@ class Network:
         self._emit(v.transport, v.peer, self._encoder.pack(msg, self.link_of(v.transport, v.peer)))
         return True
 
-    def _send_heartbeat_on(self, transport: Transport) -> None:
+    def _send_heartbeat_on(self, transport: Transport, peers: set[Peer] | None = None) -> None:
+        """Our HEARTBEAT on one link; ``peers``: its vehicles' addresses if the caller has them
+        (``_vehicle_peers``), else found here."""
         msg = mavlink.MAVLink_heartbeat_message(
             _GCS_TYPE, _AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
         )
         if transport.addresses_peers:
             # One frame per vehicle address (vehicles sharing one get one), numbered on that
             # address's stream; never to a source that is no vehicle's.
-            peers = {v.peer for v in self.vehicles.values() if v.transport is transport} - {None}
+            if peers is None:
+                peers = self._vehicle_peers().get(transport, set())
             for peer in peers:
                 self._emit(transport, peer, self._encoder.pack(msg, self.link_of(transport, peer)))
         else:
             self._emit(transport, None, self._encoder.pack(msg, self.link_of(transport, None)))
 
+    def _vehicle_peers(self) -> dict[Transport, set[Peer]]:
+        """Each link's vehicle addresses, in one pass over the vehicles (not one per link:
+        250 vehicles on ports of their own made that 62,500 steps per heartbeat)."""
+        peers: dict[Transport, set[Peer]] = {}
+        for v in self.vehicles.values():
+            if v.transport is not None and v.peer is not None:
+                peers.setdefault(v.transport, set()).add(v.peer)
+        return peers
+
     async def _heartbeat_loop(self) -> None:
         deadline = self.clock.now()
         while True:
-            for t in list(self.transports.values()):
-                self._send_heartbeat_on(t)
+            peers = self._vehicle_peers()
+            for k, t in enumerate(list(self.transports.values())):
+                if k and k % _HEARTBEAT_LINKS_PER_YIELD == 0:
+                    # let a control tick that falls due mid-round run (a round over 250
+                    # links is milliseconds); who is where may have changed meanwhile
+                    await asyncio.sleep(0)
+                    peers = self._vehicle_peers()
+                if self.transports.get(t.endpoint.key) is t:  # not closed meanwhile
+                    self._send_heartbeat_on(t, peers.get(t, set()))
             self._expire_peers(self.clock.now())
             deadline += self._heartbeat_period_s
             await self.clock.sleep_until(deadline)

@@ -16,6 +16,7 @@ from swarmctl.link.network import VELOCITY_TYPE_MASK, Network
 from swarmctl.link.vehicle import LinkStats
 from swarmctl.urls import UrlError, parse_url
 from tests.link.fake_vehicle import FakeVehicle, until
+from tests.system.harness import free_port_block
 
 
 async def _listen(net: Network) -> tuple[str, int]:
@@ -48,6 +49,47 @@ async def test_heartbeat_and_position_reach_vehicle_state_and_gcs_heartbeat_retu
         hb = fake.of_type("HEARTBEAT")[0]
         assert hb.type == mavlink.MAV_TYPE_GCS and hb.get_srcSystem() == 255
         fake.close()
+
+
+async def test_a_heartbeat_round_over_many_links_reaches_every_vehicle_between_loop_turns():
+    """40 vehicles on links of their own: each gets the GCS heartbeat, and a round yields
+    to the event loop every 16 links (a control tick due mid-round is not held up by it)."""
+    async with Network(heartbeat_hz=10.0) as net:
+        base = free_port_block(40)
+        fakes = []
+        for k in range(40):
+            await net.open(f"udpin://127.0.0.1:{base + k}")
+            fakes.append(await FakeVehicle(k + 1, ("127.0.0.1", base + k)).start())
+        for fake in fakes:
+            fake.heartbeat()
+        assert await until(lambda: len(net.vehicles) == 40)
+        events: list[str] = []
+        sent = net._send_heartbeat_on
+
+        def spy(transport: Any, peers: Any = None) -> None:
+            events.append("heartbeat")
+            sent(transport, peers)
+
+        net._send_heartbeat_on = spy  # type: ignore[method-assign]
+        loop = asyncio.get_running_loop()
+        turning = [True]
+
+        def turn() -> None:  # one entry per turn of the event loop
+            events.append("turn")
+            if turning[0]:
+                loop.call_soon(turn)
+
+        heard = [len(f.of_type("HEARTBEAT")) for f in fakes]
+        loop.call_soon(turn)
+        try:
+            assert await until(
+                lambda: all(len(f.of_type("HEARTBEAT")) >= h + 2 for f, h in zip(fakes, heard, strict=True)))
+        finally:
+            turning[0] = False
+        runs = [len(r) for r in "".join("h" if e == "heartbeat" else " " for e in events).split()]
+        assert sum(runs) >= 80 and max(runs) <= 16, runs
+        for fake in fakes:
+            fake.close()
 
 
 async def test_command_ack_is_matched_and_silence_is_retried_with_confirmation_incremented():
