@@ -153,6 +153,10 @@ class TimesyncEstimator:
         self._samples: deque[TimesyncSample] = deque(maxlen=window)
         self._timesync_offset_s: float | None = None
         self._bounds: tuple[float, float] | None = None
+        # the window's extreme round trips, kept as the window changes: the control loop
+        # reads both for every vehicle at every tick
+        self._best_rtt_s: float | None = None
+        self._worst_rtt_s: float | None = None
         # Sliding-window minimum of (arrival - vehicle time): a deque increasing in value.
         self._arrivals: deque[tuple[float, float]] = deque()
         self._last_vehicle_s: float | None = None
@@ -217,6 +221,7 @@ class TimesyncEstimator:
         self._arrivals.clear()
         self._timesync_offset_s = None
         self._bounds = None
+        self._best_rtt_s = self._worst_rtt_s = None
         self._last_vehicle_s = None
         self.requests = 0
         self.answers = 0
@@ -224,6 +229,8 @@ class TimesyncEstimator:
 
     def _update(self) -> None:
         best = min(reversed(self._samples), key=lambda s: s.rtt_s)  # ties: the newest
+        self._best_rtt_s = best.rtt_s
+        self._worst_rtt_s = max(s.rtt_s for s in self._samples)
         low = max(s.low_s for s in self._samples)
         high = min(s.high_s for s in self._samples)
         offset = best.offset_s
@@ -265,12 +272,12 @@ class TimesyncEstimator:
     @property
     def best_rtt_s(self) -> float | None:
         """Smallest round trip in the window: the one the estimate rests on."""
-        return min(s.rtt_s for s in self._samples) if self._samples else None
+        return self._best_rtt_s
 
     @property
     def worst_rtt_s(self) -> float | None:
         """Largest round trip in the window: with jitter, a bound on a command's way out is half of it."""
-        return max(s.rtt_s for s in self._samples) if self._samples else None
+        return self._worst_rtt_s
 
     @property
     def uncertainty_s(self) -> float | None:

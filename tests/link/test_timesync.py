@@ -67,6 +67,9 @@ def test_the_estimate_is_always_within_its_stated_bound(delays: list[tuple[float
         assert abs(offset - TRUE_OFFSET_S) <= unc + 2e-6
         best = est.best_rtt_s
         assert best is not None and unc <= best + 1e-9  # never worse than one round trip
+        # the extremes (kept as the window changes, read at every tick) are the window's
+        rtts = [s.rtt_s for s in est._samples]
+        assert best == min(rtts) and est.worst_rtt_s == max(rtts)
 
 
 def test_answers_that_are_not_ours_are_ignored() -> None:
@@ -152,6 +155,7 @@ def test_reset_forgets_samples_but_keeps_requests_in_flight_matchable() -> None:
     ts1 = est.request(2.0)
     est.reset()  # rebooted: its clock now reads 0.01 s at controller time 2.01
     assert est.source is None and est.samples == 0 and est.requests == 0
+    assert est.best_rtt_s is None and est.worst_rtt_s is None
     assert est.add_timesync(round(0.01 * 1e9), ts1, 2.02)
     assert est.offset_s == pytest.approx(2.0, abs=1e-6)
 
