@@ -38,6 +38,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -194,17 +195,23 @@ async def _stop(proc: asyncio.subprocess.Process) -> None:
         await proc.wait()
 
 
-async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_frames: bool = False,
-                  client: str = "chromium", nice: int = 0, idle: bool = False,
-                  cpus: str | None = None, settle_s: float = 3.0) -> dict[str, Any]:
+@contextlib.asynccontextmanager
+async def _flocking(
+        n: int, rate_hz: float, sitl_cpus: list[int] | None = None,
+) -> AsyncIterator[tuple[Flight, LiveConsole, str, asyncio.Task[Any], Path]]:
+    """A flight of ``n`` SITL vehicles flocking (2 s after it began), its console server up;
+    the SITL's processes kept to ``sitl_cpus`` if given."""
     base = free_port_block(n)
     mission = bench_mission(n, base, rate_hz)
-    windows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         async with (
             Network(clock=WallClock(), heartbeat_hz=mission.ground_station.heartbeat_hz) as net,
-            SitlProcess(sitl_config(mission), Path(tmp), ready_timeout_s=90.0),
+            SitlProcess(sitl_config(mission), Path(tmp), ready_timeout_s=90.0) as sitl,
         ):
+            if sitl_cpus is not None and sitl.proc is not None:
+                top = psutil.Process(sitl.proc.pid)
+                for proc in (top, *top.children(recursive=True)):
+                    proc.cpu_affinity(sitl_cpus)
             flight = Flight(mission, net)
             console = LiveConsole(mission, flight, port=0, rate_hz=_CONSOLE_HZ)
             url = await console.start()
@@ -217,114 +224,163 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_fram
                     raise RuntimeError(f"flight ended before flocking: {task.result().stop_reason}")
                 await asyncio.sleep(0.1)
             await asyncio.sleep(2.0)
-            timing = flight.loop.timing
-            gc_ms: list[float] = []
-            gc_full: list[float] = []  # generation 2 only
-            gc_t0 = [0.0]
-
-            def on_gc(phase: str, info: dict[str, Any]) -> None:
-                if phase == "start":
-                    gc_t0[0] = time.perf_counter()
-                elif info["generation"] >= 1:
-                    gc_ms.append((time.perf_counter() - gc_t0[0]) * 1e3)
-                    if info["generation"] == 2:
-                        gc_full.append(gc_ms[-1])
-            gc.callbacks.append(on_gc)
-
-            pooled: dict[bool, list[np.ndarray]] = {False: [], True: []}
-
-            async def window(open_: bool) -> dict[str, Any]:
-                k0, pushed0 = len(timing.jitter_s), console.server.stats.pushed
-                motion0 = console.server.stats.motion_pushed
-                gc_ms.clear()
-                gc_full.clear()
-                cpu0, wall0, wait0 = time.process_time(), time.monotonic(), _runqueue_wait_s()
-                client0 = _tree_cpu_s(browser.pid)
-                await asyncio.sleep(window_s)
-                wall = time.monotonic() - wall0
-                client_cpu = (_tree_cpu_s(browser.pid) - client0) / wall
-                cpu = (time.process_time() - cpu0) / wall
-                waiting = (_runqueue_wait_s() - wait0) / wall
-                if task.done():
-                    raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
-                jitter = np.array(timing.jitter_s[k0:]) * 1e3
-                compute = np.array(timing.compute_s[k0:]) * 1e3
-                pooled[open_].append(jitter)
-                return {"open": open_, "ticks": int(jitter.size),
-                        "jitter_p50_ms": float(np.percentile(jitter, 50)),
-                        "jitter_p95_ms": float(np.percentile(jitter, 95)),
-                        "jitter_p99_ms": float(np.percentile(jitter, 99)),
-                        "late_over_20ms": int((jitter > 20.0).sum()),
-                        "compute_p99_ms": float(np.percentile(compute, 99)),
-                        "controller_cpu": cpu,
-                        "client_cpu": client_cpu,  # the browser's processes (or the reader)
-                        # the event loop's thread ready to run but not running (its run queue)
-                        "runqueue_wait_ms_per_s": waiting * 1e3,
-                        "gc_max_ms": max(gc_ms, default=0.0), "gc_total_ms": sum(gc_ms),
-                        "gc_count": len(gc_ms), "gc_full_count": len(gc_full),
-                        "gc_full_max_ms": max(gc_full, default=0.0),
-                        "gc_tracked_objects": len(gc.get_objects()),
-                        "pushed": console.server.stats.pushed - pushed0,
-                        "motion_pushed": console.server.stats.motion_pushed - motion0,
-                        "pages": console.server.stats.pages}
-
-            async def snapshots(web: bool) -> None:  # swarmctl fly's feed (commands/fly.py)
-                if not web:  # without --web: the snapshots MQTT and the view get, nothing else
-                    await snapshot_feed(flight, lambda s: None, snapshot_hz=_SNAPSHOT_HZ)
-                elif full_frames:  # what --web did before motion frames: a snapshot every frame
-                    await snapshot_feed(flight, console.frame, snapshot_hz=_CONSOLE_HZ)
-                else:
-                    await snapshot_feed(flight, console.frame, snapshot_hz=_SNAPSHOT_HZ,
-                                        frame_hz=_CONSOLE_HZ)
-
-            browser = Client(client, Path(tmp) / "profile", nice, idle, cpus)
-            print(f"  flocking; starting the {client} client", flush=True)
-            await browser.start()
-            feeder = asyncio.create_task(snapshots(False))
-
-            async def swap(web: bool) -> asyncio.Task[None]:
-                feeder.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await feeder
-                return asyncio.create_task(snapshots(web))
-
-            await asyncio.sleep(settle_s)  # the browser's start-up is over
-            for _ in range(pairs):
-                windows.append(await window(False))
-                if client != "burn":  # burn: no console in either window
-                    feeder = await swap(True)
-                print("  opening the console", flush=True)
-                await browser.open(url)
-                for _ in range(200):  # the page connects (a few hundred ms) before measuring
-                    if console.server.stats.pages or client == "burn":
-                        break
-                    await asyncio.sleep(0.05)
-                else:
-                    raise RuntimeError(f"the {client} client never connected to {url}")
-                await asyncio.sleep(settle_s)  # its first load and draws are over
-                windows.append(await window(True))
-                await browser.close()
-                if client != "burn":
-                    feeder = await swap(False)
-                await asyncio.sleep(settle_s)  # the page is gone
-                shut, up = windows[-2], windows[-1]
-                print(f"  pair {len(windows) // 2}: closed p95/p99 {shut['jitter_p95_ms']:.2f}/"
-                      f"{shut['jitter_p99_ms']:.2f} ms, open {up['jitter_p95_ms']:.2f}/"
-                      f"{up['jitter_p99_ms']:.2f} ms; controller CPU {shut['controller_cpu']:.0%} / "
-                      f"{up['controller_cpu']:.0%}; client CPU {shut['client_cpu']:.0%} / "
-                      f"{up['client_cpu']:.0%}; run-queue wait {shut['runqueue_wait_ms_per_s']:.0f} / "
-                      f"{up['runqueue_wait_ms_per_s']:.0f} ms/s; gc>=1 max {shut['gc_max_ms']:.1f} / "
-                      f"{up['gc_max_ms']:.1f} ms, n {shut['gc_count']} / {up['gc_count']} "
-                      f"(full {shut['gc_full_count']} / {up['gc_full_count']}, tracked "
-                      f"{up['gc_tracked_objects']}) "
-                      f"({up['pushed']} snapshots and {up['motion_pushed']} motion frames pushed, "
-                      f"{up['pages']} page)", flush=True)
-            windows.append(await window(False))
-            feeder.cancel()
-            await browser.stop()
+            yield flight, console, url, task, Path(tmp)
             flight.request_stop("hold", reason="benchmark done")
             await asyncio.wait_for(task, 120.0)
             await console.close()
+
+
+async def _feed(flight: Flight, console: LiveConsole, web: bool, full_frames: bool = False) -> None:
+    """swarmctl fly's snapshot feed (commands/fly.py), without ``--web`` or with it."""
+    if not web:  # without --web: the snapshots MQTT and the view get, nothing else
+        await snapshot_feed(flight, lambda s: None, snapshot_hz=_SNAPSHOT_HZ)
+    elif full_frames:  # what --web did before motion frames: a snapshot every frame
+        await snapshot_feed(flight, console.frame, snapshot_hz=_CONSOLE_HZ)
+    else:
+        await snapshot_feed(flight, console.frame, snapshot_hz=_SNAPSHOT_HZ, frame_hz=_CONSOLE_HZ)
+
+
+class _Feeder:
+    """The running feed task, swapped between closed (no --web) and open (--web)."""
+
+    def __init__(self, flight: Flight, console: LiveConsole, full_frames: bool) -> None:
+        self.flight, self.console, self.full_frames = flight, console, full_frames
+        self.task: asyncio.Task[None] | None = None
+
+    async def swap(self, web: bool) -> None:
+        await self.stop()
+        self.task = asyncio.create_task(_feed(self.flight, self.console, web, self.full_frames))
+
+    async def stop(self) -> None:
+        if self.task is not None:
+            self.task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.task
+            self.task = None
+
+
+def _pooled_change(closed: list[np.ndarray], opened: list[np.ndarray], paired: bool,
+                   resamples: int = 2000) -> tuple[float, list[float]]:
+    """p99 of every open tick minus p99 of every closed tick, and a 90 % bootstrap interval:
+    over windows (each list resampled on its own), or, ``paired``, over pairs of adjacent
+    blocks (the k-th closed and k-th open block drawn together)."""
+    change = float(np.percentile(np.concatenate(opened), 99) - np.percentile(np.concatenate(closed), 99))
+    rng = np.random.default_rng(0)
+    boot = []
+    for _ in range(resamples):
+        if paired:
+            ks = rng.integers(0, len(opened), len(opened))
+            a, b = [closed[k] for k in ks], [opened[k] for k in ks]
+        else:
+            a = [closed[i] for i in rng.integers(0, len(closed), len(closed))]
+            b = [opened[i] for i in rng.integers(0, len(opened), len(opened))]
+        boot.append(np.percentile(np.concatenate(b), 99) - np.percentile(np.concatenate(a), 99))
+    return change, [float(x) for x in np.percentile(boot, [5, 95])]
+
+
+class _GcWatch:
+    """GC pauses of generation 1 and 2 (gc.callbacks), cleared per window."""
+
+    def __init__(self) -> None:
+        self.ms: list[float] = []
+        self.full: list[float] = []  # generation 2 only
+        self._t0 = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        elif info["generation"] >= 1:
+            self.ms.append((time.perf_counter() - self._t0) * 1e3)
+            if info["generation"] == 2:
+                self.full.append(self.ms[-1])
+
+    def clear(self) -> None:
+        self.ms.clear()
+        self.full.clear()
+
+    def close(self) -> None:
+        gc.callbacks.remove(self._on_gc)
+
+
+async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_frames: bool = False,
+                  client: str = "chromium", nice: int = 0, idle: bool = False,
+                  cpus: str | None = None, settle_s: float = 3.0) -> dict[str, Any]:
+    windows: list[dict[str, Any]] = []
+    async with _flocking(n, rate_hz) as (flight, console, url, task, tmp):
+        timing = flight.loop.timing
+        gcw = _GcWatch()
+        pooled: dict[bool, list[np.ndarray]] = {False: [], True: []}
+
+        async def window(open_: bool) -> dict[str, Any]:
+            k0, pushed0 = len(timing.jitter_s), console.server.stats.pushed
+            motion0 = console.server.stats.motion_pushed
+            gcw.clear()
+            cpu0, wall0, wait0 = time.process_time(), time.monotonic(), _runqueue_wait_s()
+            client0 = _tree_cpu_s(browser.pid)
+            await asyncio.sleep(window_s)
+            wall = time.monotonic() - wall0
+            client_cpu = (_tree_cpu_s(browser.pid) - client0) / wall
+            cpu = (time.process_time() - cpu0) / wall
+            waiting = (_runqueue_wait_s() - wait0) / wall
+            if task.done():
+                raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
+            jitter = np.array(timing.jitter_s[k0:]) * 1e3
+            compute = np.array(timing.compute_s[k0:]) * 1e3
+            pooled[open_].append(jitter)
+            return {"open": open_, "ticks": int(jitter.size),
+                    "jitter_p50_ms": float(np.percentile(jitter, 50)),
+                    "jitter_p95_ms": float(np.percentile(jitter, 95)),
+                    "jitter_p99_ms": float(np.percentile(jitter, 99)),
+                    "late_over_20ms": int((jitter > 20.0).sum()),
+                    "compute_p99_ms": float(np.percentile(compute, 99)),
+                    "controller_cpu": cpu,
+                    "client_cpu": client_cpu,  # the browser's processes (or the reader)
+                    # the event loop's thread ready to run but not running (its run queue)
+                    "runqueue_wait_ms_per_s": waiting * 1e3,
+                    "gc_max_ms": max(gcw.ms, default=0.0), "gc_total_ms": sum(gcw.ms),
+                    "gc_count": len(gcw.ms), "gc_full_count": len(gcw.full),
+                    "gc_full_max_ms": max(gcw.full, default=0.0),
+                    "gc_tracked_objects": len(gc.get_objects()),
+                    "pushed": console.server.stats.pushed - pushed0,
+                    "motion_pushed": console.server.stats.motion_pushed - motion0,
+                    "pages": console.server.stats.pages}
+
+        browser = Client(client, tmp / "profile", nice, idle, cpus)
+        print(f"  flocking; starting the {client} client", flush=True)
+        await browser.start()
+        feeder = _Feeder(flight, console, full_frames)
+        await feeder.swap(False)
+        await asyncio.sleep(settle_s)  # the browser's start-up is over
+        for _ in range(pairs):
+            windows.append(await window(False))
+            if client != "burn":  # burn: no console in either window
+                await feeder.swap(True)
+            print("  opening the console", flush=True)
+            await browser.open(url)
+            await _connected(console, client, url)
+            await asyncio.sleep(settle_s)  # its first load and draws are over
+            windows.append(await window(True))
+            await browser.close()
+            if client != "burn":
+                await feeder.swap(False)
+            await asyncio.sleep(settle_s)  # the page is gone
+            shut, up = windows[-2], windows[-1]
+            print(f"  pair {len(windows) // 2}: closed p95/p99 {shut['jitter_p95_ms']:.2f}/"
+                  f"{shut['jitter_p99_ms']:.2f} ms, open {up['jitter_p95_ms']:.2f}/"
+                  f"{up['jitter_p99_ms']:.2f} ms; controller CPU {shut['controller_cpu']:.0%} / "
+                  f"{up['controller_cpu']:.0%}; client CPU {shut['client_cpu']:.0%} / "
+                  f"{up['client_cpu']:.0%}; run-queue wait {shut['runqueue_wait_ms_per_s']:.0f} / "
+                  f"{up['runqueue_wait_ms_per_s']:.0f} ms/s; gc>=1 max {shut['gc_max_ms']:.1f} / "
+                  f"{up['gc_max_ms']:.1f} ms, n {shut['gc_count']} / {up['gc_count']} "
+                  f"(full {shut['gc_full_count']} / {up['gc_full_count']}, tracked "
+                  f"{up['gc_tracked_objects']}) "
+                  f"({up['pushed']} snapshots and {up['motion_pushed']} motion frames pushed, "
+                  f"{up['pages']} page)", flush=True)
+        windows.append(await window(False))
+        await feeder.stop()
+        await browser.stop()
+        gcw.close()
     closed = [w["jitter_p99_ms"] for w in windows if not w["open"]]
     opened = [w["jitter_p99_ms"] for w in windows if w["open"]]
     # each open window against the mean of the closed windows before and after it
@@ -333,27 +389,94 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_fram
               for k in range(pairs)]
     # every tick of the open windows against every tick of the closed ones (short windows
     # alternating: the machine's drift falls on both), with a bootstrap over windows
-    shut_all, open_all = np.concatenate(pooled[False]), np.concatenate(pooled[True])
-    pooled_change = float(np.percentile(open_all, 99) - np.percentile(shut_all, 99))
-    rng = np.random.default_rng(0)
-    boot = []
-    for _ in range(2000):
-        a = [pooled[False][i] for i in rng.integers(0, len(pooled[False]), len(pooled[False]))]
-        b = [pooled[True][i] for i in rng.integers(0, len(pooled[True]), len(pooled[True]))]
-        boot.append(np.percentile(np.concatenate(b), 99) - np.percentile(np.concatenate(a), 99))
-    lo, hi = (float(x) for x in np.percentile(boot, [5, 95]))
+    pooled_change, ci = _pooled_change(pooled[False], pooled[True], paired=False)
     return {"vehicles": n, "full_frames": full_frames, "client": client, "nice": nice, "sched_idle": idle,
             "client_cpus": cpus,
             "windows": windows,
-            "pooled_p99_closed_ms": float(np.percentile(shut_all, 99)),
-            "pooled_p99_open_ms": float(np.percentile(open_all, 99)),
-            "pooled_change_p99_ms": pooled_change, "pooled_change_p99_ci90_ms": [lo, hi],
+            "pooled_p99_closed_ms": float(np.percentile(np.concatenate(pooled[False]), 99)),
+            "pooled_p99_open_ms": float(np.percentile(np.concatenate(pooled[True]), 99)),
+            "pooled_change_p99_ms": pooled_change, "pooled_change_p99_ci90_ms": ci,
             "closed_p99_median_ms": statistics.median(closed),
             "open_p99_median_ms": statistics.median(opened),
             "change_p99_ms": statistics.median(opened) - statistics.median(closed),
             "paired_change_p99_ms": paired,
             "paired_change_median_ms": statistics.median(paired),
             "paired_change_median_ci90_ms": median_ci90(paired)}
+
+
+async def _connected(console: LiveConsole, client: str, url: str) -> None:
+    """Until the client's page or reader is connected (a few hundred ms)."""
+    for _ in range(200):
+        if console.server.stats.pages or client == "burn":
+            return
+        await asyncio.sleep(0.05)
+    raise RuntimeError(f"the {client} client never connected to {url}")
+
+
+async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, client: str = "websocket",
+                         cpus: str | None = None, settle_s: float = 3.0,
+                         guard_s: float = 0.3, sitl_cpus: list[int] | None = None) -> dict[str, Any]:
+    """The client connected throughout; the feed alternates every ``block_s`` between
+    closed (``swarmctl fly`` without ``--web``: 4 Hz snapshots, nothing pushed, the
+    client idle) and open (``--web``: the server pushes 10 frames a second, the client
+    reads or draws them); ``sitl_cpus``: the SITL kept to these CPUs (the controller's own
+    affinity is the caller's). Blocks of a second or two put the machine's slow drift (the
+    noise that 5-20 s windows carried, docs/performance.md) on both sides alike. The
+    ``guard_s`` after each swap is in neither block: an open block's last snapshot may
+    still be on its way (encoded, sent, parsed) when the next closed block begins."""
+    blocks: dict[bool, list[np.ndarray]] = {False: [], True: []}
+    cpu: dict[bool, float] = {False: 0.0, True: 0.0}
+    client_cpu: dict[bool, float] = {False: 0.0, True: 0.0}
+    wait: dict[bool, float] = {False: 0.0, True: 0.0}
+    wall: dict[bool, float] = {False: 0.0, True: 0.0}
+    async with _flocking(n, rate_hz, sitl_cpus) as (flight, console, url, task, tmp):
+        timing = flight.loop.timing
+        browser = Client(client, tmp / "profile", cpus=cpus)
+        await browser.start()
+        feeder = _Feeder(flight, console, full_frames=False)
+        await feeder.swap(True)
+        await browser.open(url)
+        await _connected(console, client, url)
+        await asyncio.sleep(settle_s)  # the client's start-up and first draws are over
+        pushed0, motion0 = console.server.stats.pushed, console.server.stats.motion_pushed
+        print(f"  flocking, the {client} client connected: {pairs} pairs of {block_s:g} s blocks",
+              flush=True)
+        for k in range(2 * pairs):
+            open_ = k % 2 == 1
+            await feeder.swap(open_)
+            await asyncio.sleep(guard_s)
+            k0, cpu0, wall0 = len(timing.jitter_s), time.process_time(), time.monotonic()
+            wait0, client0 = _runqueue_wait_s(), _tree_cpu_s(browser.pid)
+            await asyncio.sleep(block_s)
+            blocks[open_].append(np.array(timing.jitter_s[k0:]) * 1e3)
+            cpu[open_] += time.process_time() - cpu0
+            wall[open_] += time.monotonic() - wall0
+            wait[open_] += _runqueue_wait_s() - wait0
+            client_cpu[open_] += _tree_cpu_s(browser.pid) - client0
+            if task.done():
+                raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
+            if open_ and (k // 2 + 1) % 25 == 0:
+                so_far, _ = _pooled_change(blocks[False], blocks[True], paired=True, resamples=1)
+                print(f"  {k // 2 + 1} pairs: pooled p99 change so far {so_far:+.2f} ms", flush=True)
+        pushed = console.server.stats.pushed - pushed0
+        motion = console.server.stats.motion_pushed - motion0
+        await feeder.stop()
+        await browser.stop()
+    change, ci = _pooled_change(blocks[False], blocks[True], paired=True)
+    shut, up = np.concatenate(blocks[False]), np.concatenate(blocks[True])
+    return {"vehicles": n, "client": client, "client_cpus": cpus, "sitl_cpus": sitl_cpus,
+            "controller_cpus": sorted(os.sched_getaffinity(0)), "block_s": block_s, "guard_s": guard_s,
+            "pairs": pairs,
+            "ticks_closed": int(shut.size), "ticks_open": int(up.size),
+            "pooled_p50_closed_ms": float(np.percentile(shut, 50)),
+            "pooled_p50_open_ms": float(np.percentile(up, 50)),
+            "pooled_p99_closed_ms": float(np.percentile(shut, 99)),
+            "pooled_p99_open_ms": float(np.percentile(up, 99)),
+            "pooled_change_p99_ms": change, "pooled_change_p99_ci90_ms": ci,
+            "controller_cpu": {str(o): cpu[o] / wall[o] for o in (False, True)},
+            "client_cpu": {str(o): client_cpu[o] / wall[o] for o in (False, True)},
+            "runqueue_wait_ms_per_s": {str(o): 1e3 * wait[o] / wall[o] for o in (False, True)},
+            "snapshots_pushed": pushed, "motion_frames_pushed": motion}
 
 
 def median_ci90(values: list[float], resamples: int = 4000) -> list[float]:
@@ -384,9 +507,48 @@ def main() -> None:
     p.add_argument("--settle", type=float, default=3.0,
                    help="seconds after a client opens or closes before the next window")
     p.add_argument("--client-cpus", help="keep the client to these CPUs (taskset -c), e.g. 1")
+    p.add_argument("--blocks", type=float, metavar="SECONDS",
+                   help="the client connected throughout, the feed alternating closed/open every "
+                        "SECONDS (--pairs pairs of blocks; --window and --settle between windows "
+                        "then unused; websocket or chromium)")
+    p.add_argument("--guard", type=float, default=0.3,
+                   help="with --blocks: seconds after each swap counted in neither block")
+    p.add_argument("--controller-cpu", type=int, metavar="K",
+                   help="with --blocks: the controller (this process) on CPU K alone, the SITL and "
+                        "the client on the others (a ground station whose loop has a CPU of its own)")
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args()
     logging.basicConfig(level=logging.ERROR)
+    if args.controller_cpu is not None and not args.blocks:
+        p.error("--controller-cpu goes with --blocks")
+    if args.blocks:
+        if args.client == "burn" or args.full_frames or args.nice or args.sched_idle:
+            p.error("--blocks runs the websocket or chromium client, motion frames, default niceness")
+        sitl_cpus = None
+        if args.controller_cpu is not None:
+            cpus = os.sched_getaffinity(0)
+            if args.controller_cpu not in cpus or len(cpus) < 2:
+                p.error(f"--controller-cpu {args.controller_cpu}: this process may run on CPUs "
+                        f"{sorted(cpus)}; it needs one of them and another for the SITL")
+            sitl_cpus = sorted(cpus - {args.controller_cpu})
+            os.sched_setaffinity(0, {args.controller_cpu})  # before any thread: they inherit it
+            args.client_cpus = args.client_cpus or ",".join(map(str, sitl_cpus))
+        b = asyncio.run(measure_blocks(args.vehicles, args.pairs, args.blocks, args.rate, args.client,
+                                       args.client_cpus, args.settle, args.guard, sitl_cpus))
+        print(f"{args.vehicles} vehicles, {args.pairs} pairs of {args.blocks:g} s blocks "
+              f"({b['ticks_closed']} / {b['ticks_open']} ticks): jitter p50 closed "
+              f"{b['pooled_p50_closed_ms']:.2f} ms, open {b['pooled_p50_open_ms']:.2f} ms; p99 closed "
+              f"{b['pooled_p99_closed_ms']:.2f} ms, open {b['pooled_p99_open_ms']:.2f} ms, change "
+              f"{b['pooled_change_p99_ms']:+.2f} ms (90 % CI over pairs "
+              f"{b['pooled_change_p99_ci90_ms'][0]:+.2f} to {b['pooled_change_p99_ci90_ms'][1]:+.2f}); "
+              f"controller CPU {b['controller_cpu']['False']:.1%} / {b['controller_cpu']['True']:.1%}; "
+              f"client CPU {b['client_cpu']['False']:.1%} / {b['client_cpu']['True']:.1%}; run-queue "
+              f"wait {b['runqueue_wait_ms_per_s']['False']:.0f} / "
+              f"{b['runqueue_wait_ms_per_s']['True']:.0f} ms/s; {b['snapshots_pushed']} snapshots and "
+              f"{b['motion_frames_pushed']} motion frames pushed")
+        if args.json:
+            Path(args.json).write_text(json.dumps(b, indent=2))
+        return
     r = asyncio.run(measure(args.vehicles, args.pairs, args.window, args.rate, args.full_frames,
                            args.client, args.nice, args.sched_idle, args.client_cpus, args.settle))
     print(f"{args.vehicles} vehicles: jitter p99 median closed {r['closed_p99_median_ms']:.2f} ms, "
