@@ -57,6 +57,7 @@ from swarmctl.link.clock import WallClock
 from swarmctl.link.network import Network
 from tests.system.harness import free_port_block
 
+_FAR_M = 90_000.0  # the flock's waypoint north: 8 hours away, as bench/soak.py flies it
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -202,7 +203,8 @@ async def _flocking(
     """A flight of ``n`` SITL vehicles flocking (2 s after it began), its console server up;
     the SITL's processes kept to ``sitl_cpus`` if given."""
     base = free_port_block(n)
-    mission = bench_mission(n, base, rate_hz)
+    # bench_fly's 5 km are 28 minutes at 3 m/s: a long run reached them (the flight ended)
+    mission = bench_mission(n, base, rate_hz, far_m=_FAR_M)
     with tempfile.TemporaryDirectory() as tmp:
         async with (
             Network(clock=WallClock(), heartbeat_hz=mission.ground_station.heartbeat_hz) as net,
@@ -429,8 +431,11 @@ async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, cli
     client_cpu: dict[bool, float] = {False: 0.0, True: 0.0}
     wait: dict[bool, float] = {False: 0.0, True: 0.0}
     wall: dict[bool, float] = {False: 0.0, True: 0.0}
+    gcs: dict[bool, list[float]] = {False: [], True: []}  # generation >= 1 pauses, ms
+    full_gcs: dict[bool, list[float]] = {False: [], True: []}  # generation 2 only
     async with _flocking(n, rate_hz, sitl_cpus) as (flight, console, url, task, tmp):
         timing = flight.loop.timing
+        gcw = _GcWatch()
         browser = Client(client, tmp / "profile", cpus=cpus)
         await browser.start()
         feeder = _Feeder(flight, console, full_frames=False)
@@ -447,14 +452,20 @@ async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, cli
             await asyncio.sleep(guard_s)
             k0, cpu0, wall0 = len(timing.jitter_s), time.process_time(), time.monotonic()
             wait0, client0 = _runqueue_wait_s(), _tree_cpu_s(browser.pid)
+            gcw.clear()
             await asyncio.sleep(block_s)
+            if task.done():  # keep what was measured: whole pairs, said to have ended early
+                print(f"  the flight ended after {k // 2} pairs: {task.result().stop_reason}", flush=True)
+                if open_:
+                    blocks[False].pop()
+                break
             blocks[open_].append(np.array(timing.jitter_s[k0:]) * 1e3)
+            gcs[open_].extend(gcw.ms)
+            full_gcs[open_].extend(gcw.full)
             cpu[open_] += time.process_time() - cpu0
             wall[open_] += time.monotonic() - wall0
             wait[open_] += _runqueue_wait_s() - wait0
             client_cpu[open_] += _tree_cpu_s(browser.pid) - client0
-            if task.done():
-                raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
             if open_ and (k // 2 + 1) % 25 == 0:
                 so_far, _ = _pooled_change(blocks[False], blocks[True], paired=True, resamples=1)
                 print(f"  {k // 2 + 1} pairs: pooled p99 change so far {so_far:+.2f} ms", flush=True)
@@ -462,11 +473,12 @@ async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, cli
         motion = console.server.stats.motion_pushed - motion0
         await feeder.stop()
         await browser.stop()
+        gcw.close()
     change, ci = _pooled_change(blocks[False], blocks[True], paired=True)
     shut, up = np.concatenate(blocks[False]), np.concatenate(blocks[True])
     return {"vehicles": n, "client": client, "client_cpus": cpus, "sitl_cpus": sitl_cpus,
             "controller_cpus": sorted(os.sched_getaffinity(0)), "block_s": block_s, "guard_s": guard_s,
-            "pairs": pairs,
+            "pairs": len(blocks[True]), "pairs_asked": pairs,
             "ticks_closed": int(shut.size), "ticks_open": int(up.size),
             "pooled_p50_closed_ms": float(np.percentile(shut, 50)),
             "pooled_p50_open_ms": float(np.percentile(up, 50)),
@@ -476,7 +488,32 @@ async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, cli
             "controller_cpu": {str(o): cpu[o] / wall[o] for o in (False, True)},
             "client_cpu": {str(o): client_cpu[o] / wall[o] for o in (False, True)},
             "runqueue_wait_ms_per_s": {str(o): 1e3 * wait[o] / wall[o] for o in (False, True)},
-            "snapshots_pushed": pushed, "motion_frames_pushed": motion}
+            "gc_count": {str(o): len(gcs[o]) for o in (False, True)},
+            "gc_max_ms": {str(o): max(gcs[o], default=0.0) for o in (False, True)},
+            "gc_full_count": {str(o): len(full_gcs[o]) for o in (False, True)},
+            "gc_full_max_ms": {str(o): max(full_gcs[o], default=0.0) for o in (False, True)},
+            "snapshots_pushed": pushed, "motion_frames_pushed": motion,
+            # every block's ticks (ms, to 10 us), for pooling runs (--pool)
+            "blocks_ms": {str(o): [np.round(b, 2).tolist() for b in blocks[o]] for o in (False, True)}}
+
+
+def pool(paths: list[str]) -> None:
+    """Print the pooled p99 change over the pairs of blocks of several ``--blocks`` runs."""
+    closed: list[np.ndarray] = []
+    opened: list[np.ndarray] = []
+    for path in paths:
+        try:
+            blocks = json.loads(Path(path).read_text())["blocks_ms"]
+        except (OSError, ValueError, KeyError) as err:
+            raise SystemExit(f"{path}: not a --blocks run's --json file ({err})") from None
+        pairs = min(len(blocks["False"]), len(blocks["True"]))
+        closed += [np.asarray(b) for b in blocks["False"][:pairs]]
+        opened += [np.asarray(b) for b in blocks["True"][:pairs]]
+    change, (lo, hi) = _pooled_change(closed, opened, paired=True)
+    shut, up = np.concatenate(closed), np.concatenate(opened)
+    print(f"{len(paths)} runs, {len(opened)} pairs of blocks ({shut.size} / {up.size} ticks): jitter p99 "
+          f"closed {np.percentile(shut, 99):.2f} ms, open {np.percentile(up, 99):.2f} ms, change "
+          f"{change:+.2f} ms (90 % CI over pairs {lo:+.2f} to {hi:+.2f})")
 
 
 def median_ci90(values: list[float], resamples: int = 4000) -> list[float]:
@@ -516,9 +553,15 @@ def main() -> None:
     p.add_argument("--controller-cpu", type=int, metavar="K",
                    help="with --blocks: the controller (this process) on CPU K alone, the SITL and "
                         "the client on the others (a ground station whose loop has a CPU of its own)")
+    p.add_argument("--pool", nargs="+", metavar="JSON",
+                   help="no flight: the pooled p99 change over the pairs of blocks of these --blocks "
+                        "runs' --json files together (bootstrap over all their pairs)")
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args()
     logging.basicConfig(level=logging.ERROR)
+    if args.pool:
+        pool(args.pool)
+        return
     if args.controller_cpu is not None and not args.blocks:
         p.error("--controller-cpu goes with --blocks")
     if args.blocks:
@@ -535,7 +578,7 @@ def main() -> None:
             args.client_cpus = args.client_cpus or ",".join(map(str, sitl_cpus))
         b = asyncio.run(measure_blocks(args.vehicles, args.pairs, args.blocks, args.rate, args.client,
                                        args.client_cpus, args.settle, args.guard, sitl_cpus))
-        print(f"{args.vehicles} vehicles, {args.pairs} pairs of {args.blocks:g} s blocks "
+        print(f"{args.vehicles} vehicles, {b['pairs']} pairs of {args.blocks:g} s blocks "
               f"({b['ticks_closed']} / {b['ticks_open']} ticks): jitter p50 closed "
               f"{b['pooled_p50_closed_ms']:.2f} ms, open {b['pooled_p50_open_ms']:.2f} ms; p99 closed "
               f"{b['pooled_p99_closed_ms']:.2f} ms, open {b['pooled_p99_open_ms']:.2f} ms, change "
@@ -544,7 +587,10 @@ def main() -> None:
               f"controller CPU {b['controller_cpu']['False']:.1%} / {b['controller_cpu']['True']:.1%}; "
               f"client CPU {b['client_cpu']['False']:.1%} / {b['client_cpu']['True']:.1%}; run-queue "
               f"wait {b['runqueue_wait_ms_per_s']['False']:.0f} / "
-              f"{b['runqueue_wait_ms_per_s']['True']:.0f} ms/s; {b['snapshots_pushed']} snapshots and "
+              f"{b['runqueue_wait_ms_per_s']['True']:.0f} ms/s; GC (generation >= 1) "
+              f"{b['gc_count']['False']} / {b['gc_count']['True']}, max {b['gc_max_ms']['False']:.1f} / "
+              f"{b['gc_max_ms']['True']:.1f} ms, full {b['gc_full_count']['False']} / "
+              f"{b['gc_full_count']['True']}; {b['snapshots_pushed']} snapshots and "
               f"{b['motion_frames_pushed']} motion frames pushed")
         if args.json:
             Path(args.json).write_text(json.dumps(b, indent=2))

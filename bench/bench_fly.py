@@ -37,12 +37,13 @@ from swarmctl.mission import Mission, parse_mission
 from tests.system.harness import free_port_block
 
 
-def bench_mission(n: int, base_port: int, rate_hz: float) -> Mission:
-    return parse_mission(bench_doc(n, base_port, rate_hz))
+def bench_mission(n: int, base_port: int, rate_hz: float, far_m: float = 5000.0) -> Mission:
+    return parse_mission(bench_doc(n, base_port, rate_hz, far_m))
 
 
-def bench_doc(n: int, base_port: int, rate_hz: float) -> dict[str, Any]:
-    """The bench's mission document: ``n`` PX4 vehicles on a 5 m grid flying 5 km north."""
+def bench_doc(n: int, base_port: int, rate_hz: float, far_m: float = 5000.0) -> dict[str, Any]:
+    """The bench's mission document: ``n`` PX4 vehicles on a 5 m grid flying ``far_m`` north
+    (5 km: about 28 minutes at the flock's 3 m/s)."""
     return {
         "name": f"bench-{n}",
         "origin": {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0},
@@ -50,7 +51,7 @@ def bench_doc(n: int, base_port: int, rate_hz: float) -> dict[str, Any]:
         "vehicles": [
             {"count": n, "id": "v{n}", "url": "udpin://127.0.0.1:{port}", "port": base_port, "system_id": 1}
         ],
-        "waypoints": [{"name": "far", "north_m": 5000.0, "east_m": 0.0, "arrival_radius_m": 10.0}],
+        "waypoints": [{"name": "far", "north_m": far_m, "east_m": 0.0, "arrival_radius_m": 10.0}],
         "flocking": {
             "scheme": "adaptive",
             "perception_radius_m": 10.0,
