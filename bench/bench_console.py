@@ -17,8 +17,11 @@ Per window: tick start jitter p50/p95/p99 (lateness against the absolute deadlin
 compute p99, the controller's CPU and its event-loop thread's run-queue wait (ready, not
 running: /proc schedstat), the client's CPU, GC pauses. The figures: the median p99 over
 open windows minus that over closed ones, and each open window against the mean of the
-closed windows either side (paired: the machine's load drifts slowly).
+closed windows either side (paired: the machine's load drifts slowly). ``--blocks S``:
+the client connected throughout, the feed switching every S seconds (the figure of
+record in docs/performance.md, "Blocks").
 
+    .venv/bin/python -m bench.bench_console --client websocket --blocks 2 --pairs 200 --settle 2
     .venv/bin/python -m bench.bench_console --client websocket --pairs 4 --window 20
     .venv/bin/python -m bench.bench_console --client chromium --pairs 3 --window 20 [--client-cpus 1]
 """
