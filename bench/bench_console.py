@@ -527,6 +527,39 @@ def median_ci90(values: list[float], resamples: int = 4000) -> list[float]:
     return [float(x) for x in np.percentile(medians, [5, 95])]
 
 
+def _blocks_main(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``--blocks``: check the options, place the processes, run, print (and write --json)."""
+    if args.client == "burn" or args.full_frames or args.nice or args.sched_idle:
+        p.error("--blocks runs the websocket or chromium client, motion frames, default niceness")
+    sitl_cpus = None
+    if args.controller_cpu is not None:
+        cpus = os.sched_getaffinity(0)
+        if args.controller_cpu not in cpus or len(cpus) < 2:
+            p.error(f"--controller-cpu {args.controller_cpu}: this process may run on CPUs "
+                    f"{sorted(cpus)}; it needs one of them and another for the SITL")
+        sitl_cpus = sorted(cpus - {args.controller_cpu})
+        os.sched_setaffinity(0, {args.controller_cpu})  # before any thread: they inherit it
+        args.client_cpus = args.client_cpus or ",".join(map(str, sitl_cpus))
+    b = asyncio.run(measure_blocks(args.vehicles, args.pairs, args.blocks, args.rate, args.client,
+                                   args.client_cpus, args.settle, args.guard, sitl_cpus))
+    print(f"{args.vehicles} vehicles, {b['pairs']} pairs of {args.blocks:g} s blocks "
+          f"({b['ticks_closed']} / {b['ticks_open']} ticks): jitter p50 closed "
+          f"{b['pooled_p50_closed_ms']:.2f} ms, open {b['pooled_p50_open_ms']:.2f} ms; p99 closed "
+          f"{b['pooled_p99_closed_ms']:.2f} ms, open {b['pooled_p99_open_ms']:.2f} ms, change "
+          f"{b['pooled_change_p99_ms']:+.2f} ms (90 % CI over pairs "
+          f"{b['pooled_change_p99_ci90_ms'][0]:+.2f} to {b['pooled_change_p99_ci90_ms'][1]:+.2f}); "
+          f"controller CPU {b['controller_cpu']['False']:.1%} / {b['controller_cpu']['True']:.1%}; "
+          f"client CPU {b['client_cpu']['False']:.1%} / {b['client_cpu']['True']:.1%}; run-queue "
+          f"wait {b['runqueue_wait_ms_per_s']['False']:.0f} / "
+          f"{b['runqueue_wait_ms_per_s']['True']:.0f} ms/s; GC (generation >= 1) "
+          f"{b['gc_count']['False']} / {b['gc_count']['True']}, max {b['gc_max_ms']['False']:.1f} / "
+          f"{b['gc_max_ms']['True']:.1f} ms, full {b['gc_full_count']['False']} / "
+          f"{b['gc_full_count']['True']}; {b['snapshots_pushed']} snapshots and "
+          f"{b['motion_frames_pushed']} motion frames pushed")
+    if args.json:
+        Path(args.json).write_text(json.dumps(b, indent=2))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--vehicles", type=int, default=250)
@@ -568,35 +601,7 @@ def main() -> None:
     if args.controller_cpu is not None and not args.blocks:
         p.error("--controller-cpu goes with --blocks")
     if args.blocks:
-        if args.client == "burn" or args.full_frames or args.nice or args.sched_idle:
-            p.error("--blocks runs the websocket or chromium client, motion frames, default niceness")
-        sitl_cpus = None
-        if args.controller_cpu is not None:
-            cpus = os.sched_getaffinity(0)
-            if args.controller_cpu not in cpus or len(cpus) < 2:
-                p.error(f"--controller-cpu {args.controller_cpu}: this process may run on CPUs "
-                        f"{sorted(cpus)}; it needs one of them and another for the SITL")
-            sitl_cpus = sorted(cpus - {args.controller_cpu})
-            os.sched_setaffinity(0, {args.controller_cpu})  # before any thread: they inherit it
-            args.client_cpus = args.client_cpus or ",".join(map(str, sitl_cpus))
-        b = asyncio.run(measure_blocks(args.vehicles, args.pairs, args.blocks, args.rate, args.client,
-                                       args.client_cpus, args.settle, args.guard, sitl_cpus))
-        print(f"{args.vehicles} vehicles, {b['pairs']} pairs of {args.blocks:g} s blocks "
-              f"({b['ticks_closed']} / {b['ticks_open']} ticks): jitter p50 closed "
-              f"{b['pooled_p50_closed_ms']:.2f} ms, open {b['pooled_p50_open_ms']:.2f} ms; p99 closed "
-              f"{b['pooled_p99_closed_ms']:.2f} ms, open {b['pooled_p99_open_ms']:.2f} ms, change "
-              f"{b['pooled_change_p99_ms']:+.2f} ms (90 % CI over pairs "
-              f"{b['pooled_change_p99_ci90_ms'][0]:+.2f} to {b['pooled_change_p99_ci90_ms'][1]:+.2f}); "
-              f"controller CPU {b['controller_cpu']['False']:.1%} / {b['controller_cpu']['True']:.1%}; "
-              f"client CPU {b['client_cpu']['False']:.1%} / {b['client_cpu']['True']:.1%}; run-queue "
-              f"wait {b['runqueue_wait_ms_per_s']['False']:.0f} / "
-              f"{b['runqueue_wait_ms_per_s']['True']:.0f} ms/s; GC (generation >= 1) "
-              f"{b['gc_count']['False']} / {b['gc_count']['True']}, max {b['gc_max_ms']['False']:.1f} / "
-              f"{b['gc_max_ms']['True']:.1f} ms, full {b['gc_full_count']['False']} / "
-              f"{b['gc_full_count']['True']}; {b['snapshots_pushed']} snapshots and "
-              f"{b['motion_frames_pushed']} motion frames pushed")
-        if args.json:
-            Path(args.json).write_text(json.dumps(b, indent=2))
+        _blocks_main(p, args)
         return
     r = asyncio.run(measure(args.vehicles, args.pairs, args.window, args.rate, args.full_frames,
                            args.client, args.nice, args.sched_idle, args.client_cpus, args.settle))
