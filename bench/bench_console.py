@@ -41,7 +41,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -164,17 +165,21 @@ class Client:
             self.browser = None
 
 
+def _tree(root: int) -> list[Any]:
+    """A process and all its descendants (psutil.Process); none if it is gone."""
+    try:
+        top = psutil.Process(root)
+        return [top, *top.children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return []
+
+
 def _tree_cpu_s(root: int | None) -> float:
     """CPU time (user + system) of a process and all its descendants now (psutil)."""
     if root is None:
         return 0.0
-    try:
-        top = psutil.Process(root)
-        procs = [top, *top.children(recursive=True)]
-    except psutil.NoSuchProcess:
-        return 0.0
     total = 0.0
-    for proc in procs:
+    for proc in _tree(root):
         with contextlib.suppress(psutil.NoSuchProcess, psutil.AccessDenied):
             times = proc.cpu_times()
             total += times.user + times.system
@@ -188,6 +193,40 @@ def _runqueue_wait_s() -> float:
     except OSError:
         return float("nan")
     return int(fields[1]) / 1e9
+
+
+@dataclass
+class _Usage:
+    """Readings (``now``) or their change over a stretch (``since``), seconds: wall clock,
+    this process's CPU, its event-loop thread's run-queue wait, the client's CPU."""
+
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    wait_s: float = 0.0
+    client_cpu_s: float = 0.0
+
+    @classmethod
+    def now(cls, client_pid: int | None) -> _Usage:
+        return cls(time.monotonic(), time.process_time(), _runqueue_wait_s(), _tree_cpu_s(client_pid))
+
+    def since(self, start: _Usage) -> _Usage:
+        return _Usage(*(getattr(self, f.name) - getattr(start, f.name) for f in fields(self)))
+
+    def __add__(self, other: _Usage) -> _Usage:
+        return _Usage(*(getattr(self, f.name) + getattr(other, f.name) for f in fields(self)))
+
+    @property
+    def cpu(self) -> float:
+        """This process's CPU as a share of one CPU."""
+        return self.cpu_s / self.wall_s
+
+    @property
+    def client_cpu(self) -> float:
+        return self.client_cpu_s / self.wall_s
+
+    @property
+    def wait_ms_per_s(self) -> float:
+        return 1e3 * self.wait_s / self.wall_s
 
 
 async def _stop(proc: asyncio.subprocess.Process) -> None:
@@ -214,8 +253,7 @@ async def _flocking(
             SitlProcess(sitl_config(mission), Path(tmp), ready_timeout_s=90.0) as sitl,
         ):
             if sitl_cpus is not None and sitl.proc is not None:
-                top = psutil.Process(sitl.proc.pid)
-                for proc in (top, *top.children(recursive=True)):
+                for proc in _tree(sitl.proc.pid):
                     proc.cpu_affinity(sitl_cpus)
             flight = Flight(mission, net)
             console = LiveConsole(mission, flight, port=0, rate_hz=_CONSOLE_HZ)
@@ -269,7 +307,7 @@ def _pooled_change(closed: list[np.ndarray], opened: list[np.ndarray], paired: b
     """p99 of every open tick minus p99 of every closed tick, and a 90 % bootstrap interval:
     over windows (each list resampled on its own), or, ``paired``, over pairs of adjacent
     blocks (the k-th closed and k-th open block drawn together)."""
-    change = float(np.percentile(np.concatenate(opened), 99) - np.percentile(np.concatenate(closed), 99))
+    change = _p99_change(closed, opened)
     rng = np.random.default_rng(0)
     boot = []
     for _ in range(resamples):
@@ -279,8 +317,13 @@ def _pooled_change(closed: list[np.ndarray], opened: list[np.ndarray], paired: b
         else:
             a = [closed[i] for i in rng.integers(0, len(closed), len(closed))]
             b = [opened[i] for i in rng.integers(0, len(opened), len(opened))]
-        boot.append(np.percentile(np.concatenate(b), 99) - np.percentile(np.concatenate(a), 99))
+        boot.append(_p99_change(a, b))
     return change, [float(x) for x in np.percentile(boot, [5, 95])]
+
+
+def _p99_change(closed: list[np.ndarray], opened: list[np.ndarray]) -> float:
+    """p99 of every open tick minus p99 of every closed tick (ms)."""
+    return float(np.percentile(np.concatenate(opened), 99) - np.percentile(np.concatenate(closed), 99))
 
 
 class _GcWatch:
@@ -321,13 +364,9 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_fram
             k0, pushed0 = len(timing.jitter_s), console.server.stats.pushed
             motion0 = console.server.stats.motion_pushed
             gcw.clear()
-            cpu0, wall0, wait0 = time.process_time(), time.monotonic(), _runqueue_wait_s()
-            client0 = _tree_cpu_s(browser.pid)
+            start = _Usage.now(browser.pid)
             await asyncio.sleep(window_s)
-            wall = time.monotonic() - wall0
-            client_cpu = (_tree_cpu_s(browser.pid) - client0) / wall
-            cpu = (time.process_time() - cpu0) / wall
-            waiting = (_runqueue_wait_s() - wait0) / wall
+            used = _Usage.now(browser.pid).since(start)
             if task.done():
                 raise RuntimeError(f"the flight ended during the benchmark: {task.result().stop_reason}")
             jitter = np.array(timing.jitter_s[k0:]) * 1e3
@@ -339,10 +378,10 @@ async def measure(n: int, pairs: int, window_s: float, rate_hz: float, full_fram
                     "jitter_p99_ms": float(np.percentile(jitter, 99)),
                     "late_over_20ms": int((jitter > 20.0).sum()),
                     "compute_p99_ms": float(np.percentile(compute, 99)),
-                    "controller_cpu": cpu,
-                    "client_cpu": client_cpu,  # the browser's processes (or the reader)
+                    "controller_cpu": used.cpu,
+                    "client_cpu": used.client_cpu,  # the browser's processes (or the reader)
                     # the event loop's thread ready to run but not running (its run queue)
-                    "runqueue_wait_ms_per_s": waiting * 1e3,
+                    "runqueue_wait_ms_per_s": used.wait_ms_per_s,
                     "gc_max_ms": max(gcw.ms, default=0.0), "gc_total_ms": sum(gcw.ms),
                     "gc_count": len(gcw.ms), "gc_full_count": len(gcw.full),
                     "gc_full_max_ms": max(gcw.full, default=0.0),
@@ -418,6 +457,17 @@ async def _connected(console: LiveConsole, client: str, url: str) -> None:
     raise RuntimeError(f"the {client} client never connected to {url}")
 
 
+@dataclass
+class _Side:
+    """One condition of a ``--blocks`` run, closed or open: its blocks' ticks (ms), what
+    they used, their GC pauses (generation >= 1, and generation 2 alone; ms)."""
+
+    blocks: list[np.ndarray] = field(default_factory=list)
+    used: _Usage = field(default_factory=_Usage)
+    gc_ms: list[float] = field(default_factory=list)
+    full_gc_ms: list[float] = field(default_factory=list)
+
+
 async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, client: str = "websocket",
                          cpus: str | None = None, settle_s: float = 3.0,
                          guard_s: float = 0.3, sitl_cpus: list[int] | None = None) -> dict[str, Any]:
@@ -429,13 +479,7 @@ async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, cli
     noise that 5-20 s windows carried, docs/performance.md) on both sides alike. The
     ``guard_s`` after each swap is in neither block: an open block's last snapshot may
     still be on its way (encoded, sent, parsed) when the next closed block begins."""
-    blocks: dict[bool, list[np.ndarray]] = {False: [], True: []}
-    cpu: dict[bool, float] = {False: 0.0, True: 0.0}
-    client_cpu: dict[bool, float] = {False: 0.0, True: 0.0}
-    wait: dict[bool, float] = {False: 0.0, True: 0.0}
-    wall: dict[bool, float] = {False: 0.0, True: 0.0}
-    gcs: dict[bool, list[float]] = {False: [], True: []}  # generation >= 1 pauses, ms
-    full_gcs: dict[bool, list[float]] = {False: [], True: []}  # generation 2 only
+    sides = {False: _Side(), True: _Side()}
     async with _flocking(n, rate_hz, sitl_cpus) as (flight, console, url, task, tmp):
         timing = flight.loop.timing
         gcw = _GcWatch()
@@ -453,51 +497,52 @@ async def measure_blocks(n: int, pairs: int, block_s: float, rate_hz: float, cli
             open_ = k % 2 == 1
             await feeder.swap(open_)
             await asyncio.sleep(guard_s)
-            k0, cpu0, wall0 = len(timing.jitter_s), time.process_time(), time.monotonic()
-            wait0, client0 = _runqueue_wait_s(), _tree_cpu_s(browser.pid)
+            k0, start = len(timing.jitter_s), _Usage.now(browser.pid)
             gcw.clear()
             await asyncio.sleep(block_s)
             if task.done():  # keep what was measured: whole pairs, said to have ended early
                 print(f"  the flight ended after {k // 2} pairs: {task.result().stop_reason}", flush=True)
                 if open_:
-                    blocks[False].pop()
+                    sides[False].blocks.pop()
                 break
-            blocks[open_].append(np.array(timing.jitter_s[k0:]) * 1e3)
-            gcs[open_].extend(gcw.ms)
-            full_gcs[open_].extend(gcw.full)
-            cpu[open_] += time.process_time() - cpu0
-            wall[open_] += time.monotonic() - wall0
-            wait[open_] += _runqueue_wait_s() - wait0
-            client_cpu[open_] += _tree_cpu_s(browser.pid) - client0
+            side = sides[open_]
+            side.blocks.append(np.array(timing.jitter_s[k0:]) * 1e3)
+            side.used += _Usage.now(browser.pid).since(start)
+            side.gc_ms.extend(gcw.ms)
+            side.full_gc_ms.extend(gcw.full)
             if open_ and (k // 2 + 1) % 25 == 0:
-                so_far, _ = _pooled_change(blocks[False], blocks[True], paired=True, resamples=1)
+                so_far = _p99_change(sides[False].blocks, side.blocks)
                 print(f"  {k // 2 + 1} pairs: pooled p99 change so far {so_far:+.2f} ms", flush=True)
         pushed = console.server.stats.pushed - pushed0
         motion = console.server.stats.motion_pushed - motion0
         await feeder.stop()
         await browser.stop()
         gcw.close()
-    change, ci = _pooled_change(blocks[False], blocks[True], paired=True)
-    shut, up = np.concatenate(blocks[False]), np.concatenate(blocks[True])
+    change, ci = _pooled_change(sides[False].blocks, sides[True].blocks, paired=True)
+    shut, up = np.concatenate(sides[False].blocks), np.concatenate(sides[True].blocks)
+
+    def each(value: Callable[[_Side], Any]) -> dict[str, Any]:  # {"False": closed, "True": open}
+        return {str(o): value(sides[o]) for o in (False, True)}
+
     return {"vehicles": n, "client": client, "client_cpus": cpus, "sitl_cpus": sitl_cpus,
             "controller_cpus": sorted(os.sched_getaffinity(0)), "block_s": block_s, "guard_s": guard_s,
-            "pairs": len(blocks[True]), "pairs_asked": pairs,
+            "pairs": len(sides[True].blocks), "pairs_asked": pairs,
             "ticks_closed": int(shut.size), "ticks_open": int(up.size),
             "pooled_p50_closed_ms": float(np.percentile(shut, 50)),
             "pooled_p50_open_ms": float(np.percentile(up, 50)),
             "pooled_p99_closed_ms": float(np.percentile(shut, 99)),
             "pooled_p99_open_ms": float(np.percentile(up, 99)),
             "pooled_change_p99_ms": change, "pooled_change_p99_ci90_ms": ci,
-            "controller_cpu": {str(o): cpu[o] / wall[o] for o in (False, True)},
-            "client_cpu": {str(o): client_cpu[o] / wall[o] for o in (False, True)},
-            "runqueue_wait_ms_per_s": {str(o): 1e3 * wait[o] / wall[o] for o in (False, True)},
-            "gc_count": {str(o): len(gcs[o]) for o in (False, True)},
-            "gc_max_ms": {str(o): max(gcs[o], default=0.0) for o in (False, True)},
-            "gc_full_count": {str(o): len(full_gcs[o]) for o in (False, True)},
-            "gc_full_max_ms": {str(o): max(full_gcs[o], default=0.0) for o in (False, True)},
+            "controller_cpu": each(lambda side: side.used.cpu),
+            "client_cpu": each(lambda side: side.used.client_cpu),
+            "runqueue_wait_ms_per_s": each(lambda side: side.used.wait_ms_per_s),
+            "gc_count": each(lambda side: len(side.gc_ms)),
+            "gc_max_ms": each(lambda side: max(side.gc_ms, default=0.0)),
+            "gc_full_count": each(lambda side: len(side.full_gc_ms)),
+            "gc_full_max_ms": each(lambda side: max(side.full_gc_ms, default=0.0)),
             "snapshots_pushed": pushed, "motion_frames_pushed": motion,
             # every block's ticks (ms, to 10 us), for pooling runs (--pool)
-            "blocks_ms": {str(o): [np.round(b, 2).tolist() for b in blocks[o]] for o in (False, True)}}
+            "blocks_ms": each(lambda side: [np.round(b, 2).tolist() for b in side.blocks])}
 
 
 def pool(paths: list[str]) -> None:
