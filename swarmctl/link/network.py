@@ -63,9 +63,9 @@ VELOCITY_TYPE_MASK = 0x0DC7
 # TIMESYNC requests: this often until a vehicle has answered a few (or ignored many), so an
 # estimate exists within a second of connecting; then every 1 / timesync_hz.
 _TIMESYNC_FAST_PERIOD_S = 0.1
-_HEARTBEAT_LINKS_PER_YIELD = 16  # links sent a HEARTBEAT between event-loop yields
 _TIMESYNC_FAST_ANSWERS = 8
 _TIMESYNC_FAST_REQUESTS = 30
+_HEARTBEAT_LINKS_PER_YIELD = 16  # links sent a HEARTBEAT between event-loop yields
 # Trust: a rejection is reported once per vehicle and reason (Network.problems), then logged
 # at most this often (controller seconds) with the count since.
 _REJECTION_LOG_PERIOD_S = 10.0
