@@ -167,6 +167,9 @@ EventSink = Callable[[FlockVehicle, Event], None]
 # The separation check counts each vehicle's reported GNSS error (1 sigma) this many times.
 _CHECK_SIGMAS = 3.0
 _PARKED_NE_M = 1.0e7  # where vehicles without a position are put for the guard (far from all)
+# Bytes arriving this close to a tick's deadline (or after it) wait until the tick has run
+# (swarmctl/link/backlog.py): decoding one datagram takes ~0.1 ms, hundreds may be ready.
+_RECEIVE_MARGIN_S = 0.001
 
 
 class ControlLoop:
@@ -217,6 +220,7 @@ class ControlLoop:
             else None
         )
         self._start: float | None = None
+        self._next_deadline_s: float | None = None  # of the tick the loop waits for
         self._after_tick: list[asyncio.Future[None]] = []
 
     # ------------------------------------------------------------ the loop
@@ -246,30 +250,47 @@ class ControlLoop:
         self._start = start
         k = 0
         previous: float | None = None
-        while not should_stop():
-            deadline = start + k * self.period_s
-            await self.clock.sleep_until(deadline)
-            now = self.clock.now()
-            late = now - deadline
-            if late > self.period_s:
-                # Missed whole periods (a stalled loop): skip them rather than burst.
-                skipped = int(late // self.period_s)
-                self.timing.overruns += skipped
-                k += skipped
-            self.timing.jitter_s.append(max(0.0, late))
-            if previous is not None:
-                self.timing.period_s.append(now - previous)
-            previous = now
-            t0 = time.perf_counter()
-            self.tick(now)
-            self.timing.compute_s.append(time.perf_counter() - t0)  # wall (CPU) seconds
-            self.ticks += 1
-            self.last_tick_s = now
-            k += 1
-            waiters, self._after_tick = self._after_tick, []
-            for waiter in waiters:
-                if not waiter.done():
-                    waiter.set_result(None)
+        backlog = self.network.backlog
+        backlog.gate = self._tick_due  # what arrives while a tick is due waits until after it
+        try:
+            while not should_stop():
+                deadline = start + k * self.period_s
+                self._next_deadline_s = deadline
+                await self.clock.sleep_until(deadline)
+                now = self.clock.now()
+                late = now - deadline
+                if late > self.period_s:
+                    # Missed whole periods (a stalled loop): skip them rather than burst.
+                    skipped = int(late // self.period_s)
+                    self.timing.overruns += skipped
+                    k += skipped
+                self.timing.jitter_s.append(max(0.0, late))
+                if previous is not None:
+                    self.timing.period_s.append(now - previous)
+                previous = now
+                t0 = time.perf_counter()
+                self.tick(now)
+                self.timing.compute_s.append(time.perf_counter() - t0)  # wall (CPU) seconds
+                self.ticks += 1
+                self.last_tick_s = now
+                k += 1
+                self._next_deadline_s = start + k * self.period_s
+                backlog.release()
+                waiters, self._after_tick = self._after_tick, []
+                for waiter in waiters:
+                    if not waiter.done():
+                        waiter.set_result(None)
+        finally:
+            self._next_deadline_s = None
+            if backlog.gate == self._tick_due:
+                backlog.gate = None
+            backlog.release()
+
+    def _tick_due(self) -> bool:
+        """The receive gate (swarmctl/link/backlog.py): the next tick is due in under
+        ``_RECEIVE_MARGIN_S`` or overdue, so bytes arriving now wait until after it."""
+        deadline = self._next_deadline_s
+        return deadline is not None and self.clock.now() >= deadline - _RECEIVE_MARGIN_S
 
     # ------------------------------------------------------------ one tick
 

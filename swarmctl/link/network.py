@@ -1,7 +1,9 @@
 """The network object: owns the transports, routes decoded MAVLink to per-vehicle state.
 
 Incoming packets are decoded per byte source, then routed by (system id, message
-id) through ``_HANDLERS``; a message type without a handler is ignored. The
+id) through ``_HANDLERS``; a message type without a handler is ignored. Received
+bytes reach the decoder through :attr:`Network.backlog` (swarmctl/link/backlog.py),
+where they wait while the control loop's next tick is due. The
 network also sends the ground station's heartbeat (``heartbeat_hz``, 10 by default; a
 round over many links yields to the event loop every 16), numbers and signs
 outgoing packets (per destination: each peer of a listening link, or the one far
@@ -41,6 +43,7 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
+from swarmctl.link.backlog import ReceiveBacklog
 from swarmctl.link.clock import Clock, WallClock
 from swarmctl.link.codec import Decoder, Encoder, Link, MavMessage, mavlink, timesync_fields
 from swarmctl.link.transport import Peer, TcpServerTransport, Transport, open_transport
@@ -390,6 +393,8 @@ class Network:
         self.param_listeners: list[Callable[[int, MavMessage], None]] = []
         self.bad_packets = 0
         self.unexpected_acks = 0
+        # What arrives while a control tick is due waits here (the control loop holds the gate).
+        self.backlog = ReceiveBacklog(self._on_bytes, report=self.report)
         self._pending: dict[tuple[int, int], _Pending] = {}
         self._command_locks: dict[tuple[int, int], asyncio.Lock] = {}
         self._heartbeat_task: asyncio.Task[None] | None = None
@@ -425,6 +430,7 @@ class Network:
         for t in self.transports.values():
             t.close()
         self.transports.clear()
+        self.backlog.clear()
 
     async def open(self, url: str | Endpoint) -> Transport:
         """Open (or reuse: vehicles sharing a URL share the transport) the link ``url`` names."""
@@ -432,7 +438,7 @@ class Network:
         existing = self.transports.get(endpoint.key)
         if existing is not None:
             return existing
-        transport = await open_transport(endpoint, self._on_bytes)
+        transport = await open_transport(endpoint, self.backlog.receive)
         if isinstance(transport, TcpServerTransport):
             # Connections are sources too: at most the peer cap, a vehicle's never evicted.
             key = endpoint.key
