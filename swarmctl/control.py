@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from swarmctl.estimator import CommandHistory, Estimate, predict
 from swarmctl.flocking import FlockOutput, compute
 from swarmctl.frames import GeoPoint, ned_from_geodetic
+from swarmctl.gcpace import GcPacer
 from swarmctl.guard import GuardParams, GuardState, guard, lost_run_s
 from swarmctl.link.autopilots import AutopilotProfile
 from swarmctl.link.clock import Clock
@@ -221,6 +222,7 @@ class ControlLoop:
         )
         self._start: float | None = None
         self._next_deadline_s: float | None = None  # of the tick the loop waits for
+        self.gc = GcPacer()
         self._after_tick: list[asyncio.Future[None]] = []
 
     # ------------------------------------------------------------ the loop
@@ -252,6 +254,7 @@ class ControlLoop:
         previous: float | None = None
         backlog = self.network.backlog
         backlog.gate = self._tick_due  # what arrives while a tick is due waits until after it
+        self.gc.start()  # collections after ticks, not at their deadlines (swarmctl/gcpace.py)
         try:
             while not should_stop():
                 deadline = start + k * self.period_s
@@ -275,12 +278,14 @@ class ControlLoop:
                 self.last_tick_s = now
                 k += 1
                 self._next_deadline_s = start + k * self.period_s
+                self.gc.collect()
                 backlog.release()
                 waiters, self._after_tick = self._after_tick, []
                 for waiter in waiters:
                     if not waiter.done():
                         waiter.set_result(None)
         finally:
+            self.gc.stop()
             self._next_deadline_s = None
             if backlog.gate == self._tick_due:
                 backlog.gate = None
