@@ -391,6 +391,13 @@ def test_replay_of_the_flight_plays_to_its_last_frame(
                  "the last frame")
         assert cp.js("() => window.swarmConsole.frame") == frames
         assert page.text_content("#play") == "Play"  # stopped at the end
+        # an idle page asks for no animation frames (the browser's compositor can sleep)
+        asked = cp.js("""() => new Promise((resolve) => {
+            let n = 0; const ask = window.requestAnimationFrame;
+            window.requestAnimationFrame = (cb) => { n++; return ask.call(window, cb); };
+            setTimeout(() => { window.requestAnimationFrame = ask; resolve(n); }, 1000);
+        })""")
+        assert asked == 0, f"{asked} animation frames asked for in 1 s by a stopped replay"
         # the page shows the last frame's positions, and every event of the flight (at the last
         # frame also those logged after the last position, such as the final disarms)
         last = data["position_ne_m"][-1]

@@ -35,6 +35,8 @@ const state = {
 
 // draw and table-update durations (ms), the last 120 of each: how smooth the page is
 const perf = { draw: [], table: [] };
+// animation frames: one asked for (pending), one running, the time of the last (drawing, below)
+const frames = { asked: false, inFrame: false, last: performance.now() };
 function timed(list, fn) {
   const t0 = performance.now();
   fn();
@@ -46,7 +48,7 @@ function summary(list) {
   return { n, mean_ms: n ? list.reduce((a, b) => a + b, 0) / n : null, max_ms: n ? Math.max(...list) : null };
 }
 
-const map = new MapView($("map"), () => { state.mapDirty = true; });
+const map = new MapView($("map"), () => redraw());
 const table = new VehicleTable($("vehicles"), (action, vehicle) => command(action, vehicle), $("table-pane"));
 const log = new EventLog($("events"));
 
@@ -297,7 +299,7 @@ function applyHello(hello) {
   map.showLabels = $("labels").checked;
   buildLegend();
   refreshCommandButtons();
-  state.mapDirty = true;
+  redraw();
 }
 
 function fitMap() {
@@ -313,8 +315,8 @@ function refit() {
 }
 $("fit").addEventListener("click", refit);
 $("map").addEventListener("dblclick", refit);
-$("labels").addEventListener("change", (ev) => { map.showLabels = ev.target.checked; state.mapDirty = true; });
-$("trail").addEventListener("change", () => { state.mapDirty = true; });
+$("labels").addEventListener("change", (ev) => { map.showLabels = ev.target.checked; redraw(); });
+$("trail").addEventListener("change", () => { redraw(); });
 
 const trailSeconds = () => Number($("trail").value);
 
@@ -335,7 +337,7 @@ function applySnapshot(s) {
   }
   if (firstVehicles && !map.userMoved) fitMap();
   state.tableDirty = true;
-  state.mapDirty = true;
+  redraw();
 }
 
 // A motion frame (binary, between snapshots; docs/console.md): a 16-byte head, float64
@@ -374,7 +376,7 @@ function applyMotion(buf) {
   state.lastFrame = "motion";
   if (Number.isFinite(time)) state.frameTime = time;
   state.tableDirty = true;
-  state.mapDirty = true;
+  redraw();
 }
 
 let ws = null;
@@ -451,7 +453,7 @@ function replayVehicles() {
   $("replay-time").textContent = `${fmt(p.t - (p.T ? p.times[0] : 0), 1, " s")} of ${fmt(p.duration, 1, " s")}`;
   $("play").textContent = p.playing ? "Pause" : "Play";
   state.tableDirty = true;
-  state.mapDirty = true;
+  redraw();
 }
 
 async function startReplay() {
@@ -491,7 +493,22 @@ async function startReplay() {
 }
 
 // --- drawing -------------------------------------------------------------------------------
-let lastFrameTime = performance.now();
+// An animation frame is asked for only when the map has news (a frame, pan, zoom) or a
+// replay plays: an idle page asks for none, so the browser's compositor sleeps (a 60 Hz
+// frame loop with nothing to draw kept a headless Chromium at 9 % of a CPU).
+
+function redraw() {
+  state.mapDirty = true;
+  askFrame();
+}
+
+function askFrame() {
+  if (frames.asked) return;
+  frames.asked = true;
+  // asked from an idle page: a replay's next step counts from now, not from the last frame
+  if (!frames.inFrame) frames.last = performance.now();
+  requestAnimationFrame(frame);
+}
 
 function scene() {
   const vehicles = state.ids.map((id) => {
@@ -518,17 +535,22 @@ function scene() {
 }
 
 function frame(now) {
-  const dt = Math.min(0.25, (now - lastFrameTime) / 1000);
-  lastFrameTime = now;
-  if (state.player && state.player.playing) {
-    state.player.advance(dt);
-    replayVehicles();
+  frames.asked = false;
+  frames.inFrame = true;
+  const dt = Math.max(0, Math.min(0.25, (now - frames.last) / 1000));
+  frames.last = now;
+  try {
+    if (state.player && state.player.playing) {
+      state.player.advance(dt);
+      replayVehicles();  // asks for the next frame
+    }
+    if (state.mapDirty && state.hello) {
+      state.mapDirty = false;
+      timed(perf.draw, () => map.draw(scene()));
+    }
+  } finally {
+    frames.inFrame = false;
   }
-  if (state.mapDirty && state.hello) {
-    state.mapDirty = false;
-    timed(perf.draw, () => map.draw(scene()));
-  }
-  requestAnimationFrame(frame);
 }
 
 setInterval(() => {
@@ -544,7 +566,7 @@ setInterval(() => {
 async function main() {
   buildFigures();
   refreshCommandButtons();
-  requestAnimationFrame(frame);
+  askFrame();
   let wait = 500;
   for (;;) {
     try {
