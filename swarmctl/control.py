@@ -53,8 +53,12 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
-# Look this far ahead when clamping velocity at the geofence.
-_FENCE_LOOKAHEAD_S = 1.0
+# Look this far ahead when clamping velocity at the geofence: past the stopping distance.
+# A quadcopter at 3 m/s needs about 0.9 s of travel to stop (v^2 / 2a at ~2-3 m/s^2 plus
+# ~0.15 s of telemetry and setpoint latency); with 1 s a vehicle pushed out by separation
+# stopped a few cm past the fence in about one run in eight of the paper's scenario
+# (tests/system/test_missions.py).
+_FENCE_LOOKAHEAD_S = 1.5
 # Sensed obstacle returns older than this are forgotten.
 _SENSED_MAX_AGE_S = 1.0
 # The loss rate the guard plans a run of lost setpoints for, at most (lost_run_s).
