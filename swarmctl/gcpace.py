@@ -30,7 +30,6 @@ class GcPacer:
     def __init__(self, *, full_every_s: float = 10.0) -> None:
         self.full_every_s = full_every_s
         self.collections = [0, 0, 0]  # per generation, made by collect()
-        self.longest_s = 0.0          # the longest of them (wall)
         self._paced = False
         self._last_full = time.monotonic()
 
@@ -66,8 +65,6 @@ class GcPacer:
             self._last_full = now
         elif count[1] > threshold[1]:
             generation = 1
-        t0 = time.perf_counter()
         gc.collect(generation)
-        self.longest_s = max(self.longest_s, time.perf_counter() - t0)
         self.collections[generation] += 1
         return generation

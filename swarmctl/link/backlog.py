@@ -26,17 +26,15 @@ import asyncio
 from collections import deque
 from collections.abc import Callable
 
-from swarmctl.link.transport import Peer, Transport
+from swarmctl.link.transport import Peer, Receiver, Transport
 
 __all__ = ["ReceiveBacklog"]
-
-Process = Callable[[bytes, Peer, Transport], None]
 
 
 class ReceiveBacklog:
     """``backlog = ReceiveBacklog(process)``: pass ``backlog.receive`` to the transports."""
 
-    def __init__(self, process: Process, *, capacity: int = 20_000,
+    def __init__(self, process: Receiver, *, capacity: int = 20_000,
                  report: Callable[[str], None] | None = None) -> None:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
@@ -78,13 +76,6 @@ class ReceiveBacklog:
         if self._items and not self._scheduled:
             self._scheduled = True
             asyncio.get_running_loop().call_soon(self._drain)
-
-    def drain(self) -> None:
-        """Process everything waiting now, whatever the gate says (closing, the gate removed)."""
-        items = self._items
-        self._owed = 0
-        while items:
-            self.process(*items.popleft())
 
     def clear(self) -> None:
         self._items.clear()

@@ -98,7 +98,7 @@ async def test_past_what_was_owed_the_drain_goes_on_while_the_gate_is_open_and_s
     assert got == [b"a", *(bytes([k]) for k in range(4))]
 
 
-def test_at_capacity_the_oldest_waiting_is_dropped_counted_and_reported_once() -> None:
+async def test_at_capacity_the_oldest_waiting_is_dropped_counted_and_reported_once() -> None:
     backlog, got = _recording()
     reports: list[str] = []
     backlog.report = reports.append
@@ -107,7 +107,9 @@ def test_at_capacity_the_oldest_waiting_is_dropped_counted_and_reported_once() -
         backlog.receive(bytes([k]), None, T)
     assert len(backlog) == 4 and backlog.dropped == 2
     assert len(reports) == 1 and "receive backlog full (4 waiting" in reports[0]
-    backlog.drain()
+    backlog.gate = None
+    backlog.release()
+    await asyncio.sleep(0)
     assert got == [bytes([k]) for k in range(2, 6)]
 
 
